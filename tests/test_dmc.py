@@ -86,6 +86,17 @@ def test_planner_matrices() -> None:
     np.testing.assert_allclose(a, ref)
 
 
+def test_planner_iterations_config() -> None:
+    from evalkit.policies.experts.dmc import PLANNERS, DMCPlannerExpert, PlannerConfig
+
+    with pytest.raises(EvalkitError):
+        PlannerConfig(iterations=0)
+    # One round keeps the expert's name (and so its demo files); more rounds are named.
+    assert not DMCPlannerExpert("walker_walk").name.endswith("-i1")
+    assert DMCPlannerExpert("reacher_easy", PlannerConfig(iterations=3)).name.endswith("-i3")
+    assert PLANNERS["finger_spin"].knots == PLANNERS["finger_spin"].horizon  # a knot per control step
+
+
 # --- simulator tests -----------------------------------------------------------------------
 @needs_dmc
 @pytest.mark.sim
@@ -248,6 +259,30 @@ def test_expert_smooth_and_deterministic(make_env) -> None:
     assert np.abs(np.diff(runs[0], axis=0)).max() <= 2 * expert.config.smoothing + 1e-6
 
 
+@needs_dmc
+@pytest.mark.sim
+def test_planner_rounds_never_worse(make_env) -> None:
+    """Further sampling rounds start from the first round's best: the chosen objective is never lower."""
+    from evalkit.policies.experts.dmc import DMCPlannerExpert, PlannerConfig
+
+    env = make_env("finger_spin", render=False)
+    env.reset(7)
+    _hand_set(env, "finger_spin")
+    start = env.get_state()
+    objectives, first_actions = {}, {}
+    for rounds in (1, 3):
+        env.set_state(start)
+        expert = DMCPlannerExpert("finger_spin", PlannerConfig(samples=8, horizon=12, knots=12, noise=(2.0, 0.5),
+                                                                smoothing=0.8, shaping=1.0, iterations=rounds))
+        expert.reset(env)  # same env seed: round 1 of the 3-round planner draws what the 1-round one drew
+        first_actions[rounds] = expert.act(env)
+        objectives[rounds] = expert.last_objective
+        np.testing.assert_array_equal(env.get_state(), start)  # planning leaves the env alone
+        expert.close()
+    assert np.isfinite(objectives[1]) and objectives[3] >= objectives[1]
+    assert np.all(np.abs(first_actions[3]) <= 1.0)
+
+
 def _write_cortexbench_pickle(folder: Path, task: str, n: int = 3, t: int = 6, action_dim: int = 6) -> Path:
     rng = np.random.default_rng(0)
     paths = [{
@@ -317,11 +352,9 @@ def test_cortexbench_pickle_bad_layout(tmp_path: Path) -> None:
 BARS = {"cheetah_run": 700, "walker_walk": 900, "walker_stand": 950, "reacher_easy": 900, "finger_spin": 800}
 """The issue's known good-RL returns; the expert must reach 80% of each."""
 
-BELOW_BAR = {
-    "cheetah_run": "known gap: the planner's returns on demo seeds 0-2 were 558.0, 543.1, 559.5 (bar 560)",
-    "finger_spin": "known gap: the planner's returns on demo seeds 0-2 were 280, 283, 307 (bar 640)",
-}
-"""Tasks whose expert is measured below the bar (the README and the closing note say so)."""
+BELOW_BAR: dict[str, str] = {}
+"""Tasks whose expert is measured below the bar (none now: cheetah_run and finger_spin reach theirs
+since their planners take 2 sampling rounds and, for the finger, a knot per control step)."""
 
 
 @needs_dmc

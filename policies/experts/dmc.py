@@ -13,7 +13,9 @@ simulator itself:
    ``a_k = a_{k-1} + smoothing * (u_k - a_{k-1})`` (starting from the last executed
    action), repeat each action over the task's physics substeps and roll all samples out
    from the current state with MuJoCo's batched rollout (``mujoco.rollout.Rollout``,
-   ``threads`` threads).
+   ``threads`` threads). With ``iterations > 1`` this is repeated: each further round
+   samples around the previous round's best plan (which stays in as sample 0, so the best
+   objective never gets worse), a few sequential refinements per control step.
 4. Recompute the task's reward at the end of every control step from the rolled-out
    states and sensors (:class:`TaskReward`, which the tests check against dm_control's own
    reward step by step), add the planning-only shaping term (and ``terminal`` times the
@@ -34,6 +36,16 @@ Shaping (planning objective only, never in the recorded reward): ``reacher_easy`
 ``finger_spin``'s is 1 while the spinner turns at <= -15 rad/s, so the planner also sees
 ``shaping * clip(-hinge_velocity / 15, -1, 3)``; ``cheetah_run``'s shaping is the unclipped
 speed / 10 (the reward is clipped to [0, 1]).
+
+Budgets. ``finger_spin`` needs a knot at every control step: the spinner's damping
+(time constant ~0.4 s) brings a flicked spinner from ~25 back to 15 rad/s in ~10 steps,
+so the finger has to strike each passing arm in phase, a bang-bang motion that knots 4
+steps apart cannot express (with them the expert flicked once every ~45 steps and got
+~290); large knot noise (std 2, clipped to [-1, 1]) samples such strikes. ``cheetah_run``
+and ``finger_spin`` take 2 sampling rounds per replanning (``iterations``), which raised
+cheetah_run from ~550 to ~650. The action filter gain is 0.8 for both, as before; the
+finger's actions still change more from step to step than the other tasks' (the motion
+itself is bang-bang).
 """
 
 from __future__ import annotations
@@ -68,6 +80,7 @@ class PlannerConfig:
         terminal: Extra weight of the last step's reward + shaping (a stand-in for the value
             of the state reached at the end of the horizon).
         threads: Threads of the batched rollout.
+        iterations: Rounds of sampling per replanning, each around the previous round's best.
     """
 
     samples: int = 64
@@ -79,9 +92,11 @@ class PlannerConfig:
     shaping: float = 0.0
     terminal: float = 0.0
     threads: int = 2
+    iterations: int = 1
 
     def __post_init__(self) -> None:
-        if self.samples < 1 or self.horizon < 1 or self.knots < 2 or self.replan_every < 1:
+        if (self.samples < 1 or self.horizon < 1 or self.knots < 2 or self.replan_every < 1
+                or self.iterations < 1):
             raise EvalkitError(f"invalid planner config {self}")
         if self.replan_every > self.horizon:
             raise EvalkitError(f"replan_every {self.replan_every} exceeds the horizon {self.horizon}")
@@ -97,11 +112,11 @@ PLANNERS: dict[str, PlannerConfig] = {
     "reacher_easy": PlannerConfig(samples=32, horizon=20, knots=3, noise=(0.4,), smoothing=0.5, replan_every=1,
                                   shaping=2.0),
     "cheetah_run": PlannerConfig(samples=128, horizon=40, knots=8, noise=(1.0, 0.3), smoothing=0.8, replan_every=2,
-                                 terminal=10.0),
-    "finger_spin": PlannerConfig(samples=32, horizon=30, knots=8, noise=(1.0, 0.3, 0.1), smoothing=0.8,
-                                 replan_every=1, shaping=1.0),
+                                 terminal=10.0, iterations=2),
+    "finger_spin": PlannerConfig(samples=128, horizon=24, knots=24, noise=(2.0, 1.0, 0.3), smoothing=0.8,
+                                 replan_every=1, shaping=1.0, iterations=2),
 }
-"""Per-task planner budgets (measured per-episode times in the README and the closing note)."""
+"""Per-task planner budgets (measured returns and per-episode times in the README and the closing note)."""
 
 
 SPIN_SHAPING_CAP = 3.0
@@ -242,7 +257,8 @@ class DMCPlannerExpert:
         c = self.config
         self.name = (f"mpc-ps-k{c.samples}-h{c.horizon}-n{c.knots}-s{'_'.join(f'{x:g}' for x in c.noise)}"
                      f"-f{c.smoothing:g}"
-                     f"-r{c.replan_every}-w{c.shaping:g}-t{c.terminal:g}")
+                     f"-r{c.replan_every}-w{c.shaping:g}-t{c.terminal:g}"
+                     + (f"-i{c.iterations}" if c.iterations > 1 else ""))
         self._w = interpolation_matrix(c.horizon, c.knots)
         self._f, self._g = filter_matrices(c.horizon, c.smoothing)
         self._times = np.linspace(0.0, c.horizon - 1, c.knots)
@@ -251,6 +267,8 @@ class DMCPlannerExpert:
         self._datas: list[Any] = []
         self._model: Any = None
         self.reward: TaskReward | None = None
+        self.last_objective = float("nan")
+        """Planning objective of the plan chosen at the last replanning (diagnostics, tests)."""
 
     def describe(self) -> dict[str, Any]:
         """The planner's settings, for records."""
@@ -329,16 +347,20 @@ class DMCPlannerExpert:
 
     def _replan(self, env: "DMCTaskEnv") -> None:
         c = self.config
-        knots = np.repeat(self._plan[None], c.samples, axis=0)
-        knots[1:] += self._stds[:, None, None] * self._rng.standard_normal((c.samples - 1, c.knots, self._nu))
-        knots = np.clip(knots, -1.0, 1.0)
-        u = np.einsum("hp,kpu->khu", self._w, knots)
-        a = np.einsum("hj,kju->khu", self._f, u) + self._g[None, :, None] * self._prev[None, None, :]
-        rewards, shaping = self.rollout_rewards(env, a)
-        per_step = rewards + c.shaping * shaping
-        objective = per_step.sum(axis=1) + c.terminal * per_step[:, -1]
-        best = int(np.argmax(objective))
-        self._queue = [a[best, i].copy() for i in range(c.replan_every)]
+        center = self._plan
+        for _ in range(c.iterations):
+            knots = np.repeat(center[None], c.samples, axis=0)
+            knots[1:] += self._stds[:, None, None] * self._rng.standard_normal((c.samples - 1, c.knots, self._nu))
+            knots = np.clip(knots, -1.0, 1.0)
+            u = np.einsum("hp,kpu->khu", self._w, knots)
+            a = np.einsum("hj,kju->khu", self._f, u) + self._g[None, :, None] * self._prev[None, None, :]
+            rewards, shaping = self.rollout_rewards(env, a)
+            per_step = rewards + c.shaping * shaping
+            objective = per_step.sum(axis=1) + c.terminal * per_step[:, -1]
+            best = int(np.argmax(objective))
+            center, actions = knots[best], a[best]  # sample 0 of the next round
+        self.last_objective = float(objective[best])
+        self._queue = [actions[i].copy() for i in range(c.replan_every)]
         # Shift the best plan by the executed steps (holding its last knot value).
         shifted = self._times + c.replan_every
-        self._plan = np.stack([np.interp(shifted, self._times, knots[best, :, j]) for j in range(self._nu)], axis=1)
+        self._plan = np.stack([np.interp(shifted, self._times, center[:, j]) for j in range(self._nu)], axis=1)
