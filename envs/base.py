@@ -217,6 +217,11 @@ class Suite(abc.ABC):
         """Whether an expert episode is good enough to keep as a demonstration."""
         return bool(metrics[self.primary_metric] > 0)
 
+    def demo_attempts_factor(self, task: str) -> int:
+        """Expert episodes tried per demonstration wanted before recording gives up (default 4:
+        an expert must keep at least a quarter of its episodes)."""
+        return 4
+
     def describe(self) -> dict[str, Any]:
         """What ``evalkit list`` prints for this suite."""
         return {

@@ -167,12 +167,16 @@ def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int) ->
     )
 
 
-def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int = 4, progress: bool = True) -> DemoSet:
+def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | None = None,
+                 progress: bool = True) -> DemoSet:
     """The first ``n`` demos of ``task``, recording (or extending) the stored file as needed.
 
     Raises:
-        EvalkitError: the expert kept fewer than ``n`` episodes in ``max_attempts_factor * n`` tries.
+        EvalkitError: the expert kept fewer than ``n`` episodes in ``max_attempts_factor * n`` tries
+            (default: the suite's :meth:`~evalkit.envs.base.Suite.demo_attempts_factor`).
     """
+    if max_attempts_factor is None:
+        max_attempts_factor = suite.demo_attempts_factor(task)
     expert = suite.make_expert(task)
     path = demo_path(suite, task, expert.name)
     with file_lock(path):

@@ -387,3 +387,31 @@ def test_run_without_camera_evaluates_both_protocol_cameras(tmp_path: Path, gl_b
                       "render.height=64", "camera=right_cap2", f"results_dir={res}", home=tmp_path / "home",
                       cwd=tmp_path)
     assert out.returncode == 0 and "reused record" in out.stdout and "left_cap2" not in out.stdout, out.stdout
+
+
+@needs_kitchen
+@pytest.mark.sim
+def test_ldoor_expert_pushes_the_door_open_from_inside() -> None:
+    """The left-door script pulls the door by its handle only to its release angle, lets go, and
+    the push from the inside does the rest (seed 12: a reset whose handle is in reach)."""
+    env = SUITE.make_env("ldoor_open", render=None)
+    expert = SUITE.make_expert("ldoor_open")
+    env.reset(12)
+    expert.reset(env)
+    qadr = env.model.jnt_qposadr[env.model.joint("left_hinge_cabinet").id]
+    release = expert.ldoor["release"]
+    let_go = next(i for i, ph in enumerate(expert._phases) if ph.gripper > 0 and ph.tip)  # opens after the pull
+    steps, angle_when_open = [], None
+    for _ in range(50):
+        steps.append(env.step(expert.act(env)))
+        if angle_when_open is None and expert._phase == let_go:
+            angle_when_open = float(env.data.qpos[qadr])
+    assert SUITE.episode_metrics(steps)["success"] == 1.0
+    assert angle_when_open is not None and release - 0.25 < angle_when_open < release + 0.1
+    assert float(env.data.qpos[qadr]) < -1.0145  # within 0.15 x range of the goal -1.25
+
+
+def test_demo_attempts_factor() -> None:
+    """ensure_demos may try 24 left-door episodes per demo wanted (its expert keeps ~10%), 4 elsewhere."""
+    assert SUITE.demo_attempts_factor("ldoor_open") == 24
+    assert {SUITE.demo_attempts_factor(t) for t in SUITE.tasks if t != "ldoor_open"} == {4}

@@ -16,19 +16,24 @@ each joint as fast as its servo goes (the arm's joints 1-4 are force-limited to 
 Phases per task (``forward`` = gripper pointing along world +y at the kitchen, fingers
 opening along world x; every target is read off the current state):
 
-* ``knob1_on``: open, go (joint-space move) 8 cm in front of ``knob1_site``, move onto the
-  knob, close on its bar, then turn the wrist about the knob axis (world +y) ahead of the
-  knob's angle.
+* ``knob1_on``: open, go (joint-space move) 8 cm in front of ``knob1_site`` with the wrist turned
+  by :data:`KNOB_PRETURN`, move onto the knob, close on its bar, then turn the wrist about the
+  knob axis (world +y) ahead of the knob's angle.
 * ``light_on``: closed gripper 6 cm to the right (+x) of ``light_site``, then sweep left
   (-x) past the switch.
 * ``sdoor_open``: open, in front of ``slide_site``, onto the handle, close, then slide
   along +x past the goal.
-* ``ldoor_open`` / ``micro_open``: open, joint-space moves to 12 cm in front of the handle
-  and onto it, both along the handle's own frame (the microwave stands yawed by 0.3 rad),
-  close, then pull along the door's arc about its hinge axis, the target angle kept ahead
-  of the door's angle and the gripper turned with the door. The grasp holds by friction
-  only and both handles sit at the edge of the arm's reach: see the README for the
-  measured success (``ldoor_open``'s handle is out of reach with this grasp).
+* ``micro_open``: open, joint-space moves to ~10 cm in front of the handle and onto it, along the
+  handle's own frame (the microwave stands yawed by 0.3 rad) with the gripper pointing 0.55 rad
+  downwards (the handle sits below the robot base), close, then pull along the door's arc about
+  its hinge axis, the target angle kept ahead of the door's angle. The grasp holds by friction.
+* ``ldoor_open``: the handle leaves the arm's reach long before the door reaches its goal, so:
+  grasp the handle (gripper turned 0.3 rad left and 0.16 rad up, 7 cm below the handle's middle)
+  and pull the door to ~-0.44 rad, let go, reach round the door's free edge and push the door
+  open from the inside, the target kept ahead of the door's angle (:meth:`_ldoor_script`).
+
+The success rates these reach are in the README (below the issue's 90% bar on three tasks,
+for reasons measured there: arm reach and the arm's joint speeds within 50 steps).
 
 The expert reads the simulator through the env's ``model``/``data`` (no noise) and keeps
 only its phase counter between steps.
@@ -57,8 +62,10 @@ LIMIT_MARGIN = 0.03
 """Joints closer than this (rad) to a limit are not driven further towards it."""
 REST_POSTURE = np.array([0.16, -1.76, 1.84, -2.51, 0.36, 0.79, 1.55])
 """The kitchen keyframe's arm posture: the null-space pull keeps the elbow there."""
-KNOB_PRETURN = 0.0
-"""Wrist turn (rad, about +y) with which the open gripper approaches the knob."""
+KNOB_PRETURN = -0.45
+"""Wrist turn (rad, about +y) with which the open gripper approaches the knob: against the turn.
+Chosen by measurement (success 57% with 0, 82% with -0.45 on 60 held-out reset seeds, +0.25 and
+beyond worse); the fingers 8 cm apart still straddle the knob's bar (2.8 x 9.6 cm) so turned."""
 FRONT = 0.12
 """Pre-grasp distance in front of a handle (m, along -y)."""
 GRASP_DEPTH = 0.025
@@ -66,6 +73,8 @@ GRASP_DEPTH = 0.025
 a door handle's axis, so the handle sits in the pads' outer half."""
 PULL_DEPTH = 0.0
 """While pulling, the target keeps the handle this far from the site (pressing it into the grip)."""
+TIP = 0.055
+"""Fingertips' distance (m) beyond the ``end_effector`` site along the approach."""
 KNOB_DEPTH = 0.035
 """Same for the knob's short bar, so the fingertips stop short of the oven front."""
 
@@ -76,6 +85,11 @@ FORWARD = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 def _rot_z(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rot_x(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
 def _rot_y(angle: float) -> np.ndarray:
@@ -98,6 +112,12 @@ class Phase:
             of the state) and drive every joint straight to them, each as fast as its servo
             goes, instead of moving the end effector along a line (``False``).
         close_within: Close the gripper once the position error is below this (m); 0: never.
+        stall: The phase also ends once the position error has shrunk by less than this (m) in one
+            step, after at least 3 steps (a target the arm cannot reach ends the phase as soon as
+            the arm has stopped getting closer, not at ``steps``); 0: never.
+        until: ``(env) -> bool``: the phase also ends once this holds (for example a door angle).
+        tip: The target is for a point this far (m) beyond the ``end_effector`` site along the
+            approach (the fingertips: ~0.05), not for the site itself.
     """
 
     target: Callable[[Any], tuple[np.ndarray, np.ndarray]]
@@ -108,6 +128,9 @@ class Phase:
     speed: float | None = None
     joint: bool = False
     close_within: float = 0.0
+    stall: float = 0.0
+    until: Callable[[Any], bool] | None = None
+    tip: float = 0.0
 
 
 class KitchenScriptedExpert:
@@ -121,7 +144,7 @@ class KitchenScriptedExpert:
         max_speed: Cap of the commanded end-effector speed (m/s).
     """
 
-    name: str = "kitchen-dls-v2"
+    name: str = "kitchen-dls-v3"
 
     def __init__(self, task: str, damping: float = 0.05, kp: float | None = None, kr: float = 8.0,
                  max_speed: float = 1.5):
@@ -129,7 +152,7 @@ class KitchenScriptedExpert:
             "knob1_on": self._knob_script,
             "light_on": self._light_script,
             "sdoor_open": self._slide_script,
-            "ldoor_open": lambda: self._door_script("hinge_site1", "left_hinge_cabinet", -1.25),
+            "ldoor_open": self._ldoor_script,
             "micro_open": lambda: self._door_script("microhandle_site", "microwave", -1.25),
         }
         if task not in scripts:
@@ -159,8 +182,27 @@ class KitchenScriptedExpert:
         self.close_within = 0.0
         self.close_steps = 2
         self.knob_joint = True
+        self.knob_preturn = KNOB_PRETURN
+        self.door_yaw = 0.0
+        self.door_pitch = 0.0
         self.pull_joint = False
         self.grasp_depth = GRASP_DEPTH
+        self.stall = 0.004
+        # The left door's script (_ldoor_script): grasp pose, release angle, door-frame waypoints.
+        # Values from a random search (40 reset seeds) over the timings and waypoints, checked on
+        # 200 held-out seeds (README).
+        self.ldoor = dict(yaw=0.31, pitch=0.16, dz=-0.07, front=0.071, depth=0.025, front_tol=0.086, onto_tol=0.032,
+                          release=-0.422, push_yaw=0.382, push_dz=-0.07, beside_x=0.466, beside_y=0.121,
+                          in_x=0.422, in_y=0.06, deep_x=0.339, push_lead=-0.399, push_speed=1.964,
+                          waypoint_steps=4, waypoint_tol=0.072)
+        if task == "micro_open":
+            # Found by a random search over these values (40 reset seeds), checked on held-out
+            # seeds (README): the handle sits low (0.1 m below the robot base), so the gripper
+            # points 0.55 rad downwards, and the joint-space moves hand over early.
+            self.door_pitch, self.door_yaw = -0.55, 0.05
+            self.pull_speed, self.door_lead = 1.0, -0.3
+            self.front, self.front_tol, self.onto_tol = 0.095, 0.065, 0.027
+            self.grasp_depth = 0.03
         self._script = scripts[task]
         self._phases: list[Phase] = self._script()
         self._phase = 0
@@ -168,6 +210,7 @@ class KitchenScriptedExpert:
         self._latched: tuple[np.ndarray, np.ndarray] | None = None
         self._scratch: Any = None
         self._q_goal: np.ndarray | None = None
+        self._last_dist = np.inf
 
     # --- scripts -------------------------------------------------------------------------
     @staticmethod
@@ -181,9 +224,9 @@ class KitchenScriptedExpert:
 
     def _knob_script(self) -> list[Phase]:
         site = "knob1_site"
-        # Fingers 8 cm apart still straddle the knob's bar (2.8 x 9.6 cm) with the gripper
-        # turned by KNOB_PRETURN in the opening direction; closing them turns the knob that far.
-        pre = _rot_y(KNOB_PRETURN) @ FORWARD
+        # The open gripper approaches turned by knob_preturn (KNOB_PRETURN); closing the fingers
+        # squares the knob's bar between them.
+        pre = _rot_y(self.knob_preturn) @ FORWARD
         front = lambda env: (self._site(env, site) + [0.0, -KNOB_DEPTH - 0.04, 0.0], pre)
         onto = lambda env: (self._site(env, site) + [0.0, -KNOB_DEPTH, 0.0], pre)
 
@@ -192,7 +235,8 @@ class KitchenScriptedExpert:
             return (self._site(env, site) + [0.0, -KNOB_DEPTH, 0.0],
                     _rot_y(min(angle + self.turn_lead, 1.9)) @ FORWARD)
 
-        return [Phase(front, OPEN, 25, 0.035, latch=True, joint=self.knob_joint), Phase(onto, OPEN, 4, 0.012),
+        return [Phase(front, OPEN, 25, 0.035, latch=True, joint=self.knob_joint, stall=self.stall),
+                Phase(onto, OPEN, 4, 0.012),
                 Phase(turn, CLOSE, 50)]
 
     def _light_script(self) -> list[Phase]:
@@ -207,6 +251,60 @@ class KitchenScriptedExpert:
         push = lambda env: (self._site(env, site) + [0.50, -0.03, 0.0], FORWARD)
         return [Phase(left, CLOSE, 32, 0.012), Phase(push, CLOSE, 50, latch=True)]
 
+    def _ldoor_script(self) -> list[Phase]:
+        """Pull the left door open by its handle, let go, reach round its free edge and push it
+        open from the inside.
+
+        The handle leaves the arm's reach long before the door reaches its goal (at -1.0 rad a
+        grasp on it is reachable in ~3% of the reset states, README), while the door's inner face
+        near its free edge stays reachable (~95%). Targets are in the door's frame (origin on the
+        hinge axis, x along the door to its free edge at 0.377 m, y out of the door's front face),
+        so they follow the door and the desk shift.
+        """
+        site, joint = "hinge_site1", "left_hinge_cabinet"
+        p = self.ldoor
+        grasp_rot = _rot_z(p["yaw"]) @ _rot_x(p["pitch"]) @ FORWARD
+        push_rot = _rot_z(p["push_yaw"]) @ FORWARD
+
+        def door(env: Any) -> tuple[np.ndarray, float, float]:
+            anchor = np.array(env.data.xanchor[env.model.joint(joint).id])
+            return anchor, self._qpos(env, joint), float(self._site(env, site)[2])
+
+        def at_handle(env: Any, depth: float) -> tuple[np.ndarray, np.ndarray]:
+            handle = self._site(env, site) + [0.0, 0.0, p["dz"]]
+            return handle - depth * grasp_rot[:, 2], grasp_rot
+
+        def pull(env: Any) -> tuple[np.ndarray, np.ndarray]:
+            anchor, angle, _ = door(env)
+            want = max(angle + self.door_lead, p["release"] - 0.15)
+            grip = at_handle(env, p["depth"])[0]
+            offset = grip - anchor
+            offset[2] = 0.0
+            pos = anchor + _rot_z(want - angle) @ offset
+            pos[2] = grip[2]
+            return pos, grasp_rot
+
+        def in_door(x: float, y: float, ahead: float = 0.0, dz: float | None = None):
+            def target(env: Any) -> tuple[np.ndarray, np.ndarray]:
+                anchor, angle, z = door(env)
+                tip = anchor + _rot_z(angle + ahead) @ np.array([x, -y, 0.0])
+                tip[2] = z + (p["push_dz"] if dz is None else dz)
+                return tip, push_rot
+            return target
+
+        released = lambda env: door(env)[1] < p["release"]
+        w, tol = p["waypoint_steps"], p["waypoint_tol"]
+        return [Phase(lambda env: at_handle(env, p["front"]), OPEN, 26, p["front_tol"], latch=True, joint=True),
+                Phase(lambda env: at_handle(env, p["depth"]), OPEN, 6, p["onto_tol"], joint=True),
+                Phase(lambda env: at_handle(env, p["depth"]), CLOSE, 2, joint=True),
+                Phase(pull, CLOSE, 16, speed=self.pull_speed, until=released),
+                # let go, back off and step to the right of the free edge, in front of the door
+                Phase(in_door(p["beside_x"], p["beside_y"], dz=p["dz"]), OPEN, w, tol, tip=TIP),
+                Phase(in_door(p["in_x"], -p["in_y"]), CLOSE, w, tol, tip=TIP),    # round the edge
+                Phase(in_door(p["deep_x"], -p["in_y"]), CLOSE, w, tol, tip=TIP),  # behind the door
+                Phase(in_door(p["deep_x"], -p["in_y"], ahead=p["push_lead"]), CLOSE, 50,
+                      speed=p["push_speed"], tip=TIP)]                                  # push it open
+
     def _door_script(self, site: str, joint: str, goal: float) -> list[Phase]:
         def yaw(env: Any) -> float:
             # The handle site turns with the door (and the microwave stands yawed by 0.3 rad).
@@ -214,8 +312,11 @@ class KitchenScriptedExpert:
             return float(np.arctan2(r[1, 0], r[0, 0]))
 
         def facing(env: Any, depth: float) -> tuple[np.ndarray, np.ndarray]:
-            rz = _rot_z(yaw(env))
-            return self._site(env, site) + rz @ np.array([0.0, -depth, 0.0]), rz @ FORWARD
+            # Gripper facing the handle, turned by door_yaw about world z and tilted by door_pitch
+            # about the fingers' axis (negative: pointing down); the site sits ``depth`` back
+            # from the handle along the approach.
+            rot = _rot_z(yaw(env) + self.door_yaw) @ _rot_x(self.door_pitch) @ FORWARD
+            return self._site(env, site) - depth * rot[:, 2], rot
 
         front = lambda env: facing(env, self.front)
         onto = lambda env: facing(env, self.grasp_depth)
@@ -232,8 +333,8 @@ class KitchenScriptedExpert:
             offset = grip - anchor
             offset[2] = 0.0
             pos = anchor + _rot_z(want - angle) @ offset
-            pos[2] = self._site(env, site)[2]
-            return pos, _rot_z(yaw(env) + self.turn_frac * (want - angle)) @ FORWARD
+            pos[2] = grip[2]
+            return pos, _rot_z(self.turn_frac * (want - angle)) @ facing(env, PULL_DEPTH)[1]
 
         return [Phase(front, OPEN, 25, self.front_tol, latch=True, joint=True),
                 Phase(onto, OPEN, 10, self.onto_tol, joint=True, close_within=self.close_within),
@@ -247,6 +348,7 @@ class KitchenScriptedExpert:
         self._t = 0
         self._latched = None
         self._q_goal = None
+        self._last_dist = np.inf
 
     def _rot_task(self, rot: np.ndarray, cur: np.ndarray, jacr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Orientation error (rotation vector) and its Jacobian rows.
@@ -366,6 +468,8 @@ class KitchenScriptedExpert:
             pos, rot = self._latched
         else:
             pos, rot = phase.target(env)
+        if phase.tip:
+            pos = pos - phase.tip * rot[:, 2]
         action = np.empty(9, dtype=np.float64)
         if phase.joint:
             if not phase.latch or self._t == 0 or self._q_goal is None:
@@ -376,9 +480,14 @@ class KitchenScriptedExpert:
             dq, dist = self._ik(env, pos, rot, phase.speed or self.max_speed)
             action[:7] = self._arm_action(env, dq)
         self._t += 1
-        if self._phase + 1 < len(self._phases) and (self._t >= phase.steps or (phase.tol and dist < phase.tol)):
+        stalled = bool(phase.stall and self._t > 3 and self._last_dist - dist < phase.stall)
+        self._last_dist = dist
+        done = phase.until is not None and phase.until(env)
+        if self._phase + 1 < len(self._phases) and (self._t >= phase.steps or stalled or done
+                                                     or (phase.tol and dist < phase.tol)):
             self._phase += 1
             self._t = 0
+            self._last_dist = np.inf
         action[7:] = CLOSE if phase.close_within and dist < phase.close_within else phase.gripper
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
