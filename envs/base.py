@@ -173,6 +173,9 @@ class Suite(abc.ABC):
     """Modules the simulator needs (imported by :meth:`check_available`)."""
     packages: ClassVar[tuple[str, ...]] = ()
     """Distributions whose versions go into records and the benchmark id (:meth:`versions`)."""
+    uses_gl: ClassVar[bool] = True
+    """Whether frames come from evalkit's MuJoCo renderer (EGL/OSMesa, checked before a run); a
+    suite with its own renderer sets ``False`` and names it in :meth:`render_tag`."""
 
     # --- simulator -----------------------------------------------------------------------
     def check_available(self) -> None:
@@ -196,6 +199,10 @@ class Suite(abc.ABC):
     @abc.abstractmethod
     def benchmark_tag(self) -> str:
         """A short id of the simulator and assets, e.g. ``metaworld3.1.1-mujoco3.3.0``."""
+
+    def render_tag(self, render: RenderSettings) -> str:
+        """How frames are made, for the benchmark id: the MuJoCo render settings by default."""
+        return render.tag()
 
     @abc.abstractmethod
     def task_spec(self, task: str) -> TaskSpec:

@@ -416,6 +416,7 @@ class TriFingerSuite(Suite):
     extra: ClassVar[str] = "trifinger"
     metrics: ClassVar[tuple[str, ...]] = ("scaled_success", "distance_cm")
     packages: ClassVar[tuple[str, ...]] = ("trifinger-simulation", "pybullet")
+    uses_gl: ClassVar[bool] = False  # pybullet's CPU TinyRenderer: no EGL/OSMesa needed
 
     def check_available(self) -> None:
         """Import trifinger_simulation; raise :class:`MissingExtraError` if it is not installed."""
@@ -438,6 +439,10 @@ class TriFingerSuite(Suite):
         v = self.versions()
         return (f"trifinger-cortexbench-trifingersim{v['trifinger-simulation']}-pybullet{v['pybullet']}"
                 f"-edu-tiny-evalkitexpert")
+
+    def render_tag(self, render: RenderSettings) -> str:
+        """``<w>x<h>-tinyrenderer``: MuJoCo's scene settings (shadows, reflections, samples) do not apply."""
+        return f"{render.width}x{render.height}-tinyrenderer"
 
     def task_spec(self, task: str) -> TaskSpec:
         """reach_cube: 5 steps, 3-D actions in +-5 cm; move_cube: 10 steps, 9-D in +-8 cm, goal image."""

@@ -147,6 +147,7 @@ def cmd_run(cfg: Any) -> list[dict[str, Any]]:
     from omegaconf import OmegaConf
 
     from evalkit.config import render_settings, resolve_protocol
+    from evalkit.envs import get_suite_class
     from evalkit.render import check_gl, configure_gl
 
     from evalkit.paths import evalkit_home
@@ -161,7 +162,8 @@ def cmd_run(cfg: Any) -> list[dict[str, Any]]:
     configure_gl(cfg.render.backend)
     protocol = resolve_protocol(cfg.protocol, cfg.suite, _protocol_overrides())
     render = render_settings(cfg.render, protocol)
-    check_gl(render)  # before any simulator import: MuJoCo binds its GL backend on import
+    if get_suite_class(cfg.suite.name).uses_gl:
+        check_gl(render)  # before any simulator import: MuJoCo binds its GL backend on import
     suite, tasks = _suite_and_tasks(cfg)
     cameras = [suite.check_camera(cfg.camera)] if cfg.camera else list(suite.run_cameras())
     backbone = build_backbone(cfg, protocol)
@@ -237,10 +239,12 @@ def cmd_demos(cfg: Any) -> None:
     """``evalkit demos``: record (or reuse) demonstrations and print the expert's success rate."""
     from evalkit.config import render_settings, resolve_protocol
     from evalkit.demos import ensure_demos
+    from evalkit.envs import get_suite_class
     from evalkit.render import check_gl
 
     protocol = resolve_protocol(cfg.protocol, cfg.suite, _protocol_overrides())
-    check_gl(render_settings(cfg.render, protocol))  # MuJoCo binds its GL backend on import
+    if get_suite_class(cfg.suite.name).uses_gl:
+        check_gl(render_settings(cfg.render, protocol))  # MuJoCo binds its GL backend on import
     suite, tasks = _suite_and_tasks(cfg)
     failures = []
     for task in tasks:

@@ -43,7 +43,7 @@ def benchmark_id(suite: Suite, camera: str, render: RenderSettings, protocol: Pr
         diffs.pop("precision", None)
         if diffs:
             proto += "(" + ",".join(f"{k}={v}" for k, v in sorted(diffs.items())) + ")"
-    parts = [suite.benchmark_tag(), f"cam={camera}", f"render={render.tag()}", f"protocol={proto}"]
+    parts = [suite.benchmark_tag(), f"cam={camera}", f"render={suite.render_tag(render)}", f"protocol={proto}"]
     if precision != "fp32":
         parts.append(f"embed={precision}")
     return "|".join(parts)

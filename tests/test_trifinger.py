@@ -293,6 +293,7 @@ def test_shrunk_move_cube_run_conditions_on_the_goal(tmp_path: Path, gl_backend:
     assert rec["policy"]["batchnorm"] is False and rec["policy"]["hidden"] == [2000, 2000]
     assert set(rec["final"]) >= {"scaled_success", "distance_cm"}
     assert rec["benchmark_id"].startswith("trifinger-cortexbench-trifingersim")
+    assert "|render=32x32-tinyrenderer|" in rec["benchmark_id"]  # not MuJoCo's scene settings
 
 
 def test_external_demos_give_goal_embeddings(tmp_path: Path) -> None:
