@@ -340,6 +340,20 @@ def test_pen_planner_pose_model(make_sim_env) -> None:
     expert.close()
 
 
+@needs_adroit
+def test_pen_planner_name_embeds_config() -> None:
+    """Stored demos key on the expert's name: the default is v2, any other config gets its own name."""
+    from evalkit.policies.experts.adroit import PenPlannerConfig, PenPlannerExpert
+
+    default = PenPlannerExpert()
+    assert default.name == "adroit-pen-mpc-v2" == SUITE.make_expert("pen").name
+    v1_budget = PenPlannerExpert(PenPlannerConfig(horizon=16, knots=4, noise=0.15, iterations=1))
+    one_round = PenPlannerExpert(PenPlannerConfig(iterations=1))
+    names = {default.name, v1_budget.name, one_round.name}
+    assert len(names) == 3 and all(n.startswith("adroit-pen-mpc-v2") for n in names)
+    assert PenPlannerExpert(PenPlannerConfig(iterations=1)).name == one_round.name
+
+
 # --- CortexBench demo pickles ----------------------------------------------------------------
 def _write_cortexbench_pickle(env, path: Path, n_paths: int = 2, T: int = 5) -> list[dict]:
     """Paths in CortexBench's layout, recorded from ``env`` (frames from vil_camera)."""
@@ -450,14 +464,14 @@ def test_relocate_expert_success_rate() -> None:
 @pytest.mark.sim
 @pytest.mark.slow
 def test_pen_expert_one_episode() -> None:
-    """One pen planner episode runs and keeps the pen in the hand's workspace (slow: minutes)."""
+    """The pen planner solves a demo seed that needs a 123 degree rotation (slow: about a minute)."""
     from evalkit.demos import DEMO_SEED_BASE
 
     env = SUITE.make_env("pen", None)
     expert = SUITE.make_expert("pen")
-    env.reset(DEMO_SEED_BASE + 2)
+    env.reset(DEMO_SEED_BASE + 0)
     expert.reset(env)
     steps = [env.step(expert.act(env)) for _ in range(100)]
     m = SUITE.episode_metrics(steps)
-    assert m["goal_steps"] > 0
+    assert m["success"] == 1.0, f"pen expert: {m['goal_steps']:.0f} goal steps on demo seed 0"
     expert.close()

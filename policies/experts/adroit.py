@@ -18,15 +18,24 @@ pulled towards a downward tilt of the hand (the translation joints alone cannot 
 palm down to the table).
 
 pen: :class:`PenPlannerExpert`, sampling-based model-predictive control on the simulator's
-own state: around the current plan (a few control knots, linearly interpolated over the
+own state: around the current plan (6 control knots, linearly interpolated over a 20-step
 horizon) it samples candidate action sequences (plus the current plan and "hold the hand
-where it is"), rolls them all out from the current full
-state with ``mujoco.rollout``, scores them with the task's goal terms (``1 - cos`` of the
-pen-to-target axis angle, ``20 d^2`` of the pen's distance to its place, a drop penalty and
-mj_envs' reward bonuses for being near the goal) and executes the first action of the best,
-warm-starting the next plan from it. Measured here: 5 of 10 demo seeds succeed, below the
-80% bar; failures are mostly targets that need a large rotation (the pen slides off the
-palm), so kept demos lean towards easy targets (see README).
+where it is"), rolls them all out from the current full state with ``mujoco.rollout``,
+scores them with the task's goal terms (``1 - cos`` of the pen-to-target axis angle,
+``20 d^2`` of the pen's distance to its place, a drop penalty and mj_envs' reward bonuses
+for being near the goal) and keeps the best; a second sampling round per control step
+samples around that best plan (kept as sample 0, so the objective never gets worse). It
+executes the first action of the best and warm-starts the next plan from it.
+
+Budget (``PenPlannerConfig``; name ``adroit-pen-mpc-v2``): 64 samples x 20 steps, 6 knots,
+knot noise std 0.4, 2 rounds. Measured on demo seeds ``DEMO_SEED_BASE + 0..29``: 27 of 30
+succeed (18 of the first 20; v1's 64 x 16, 4 knots, std 0.15, 1 round: 9 of the first
+20). v1's episodes mostly turned the pen to the target and then let it slide along its
+axis off the palm; heavier distance and pen-velocity costs did not stop that on the seeds
+tried, the wider knot noise with a second round did. The 3 failures are all large rotations
+(113-128 degrees; 3 of the 6 seeds above 110 degrees fail), so kept demos still lean a
+little towards easier targets (mean required rotation 77.7 degrees kept, 81.8 over all
+attempts). About 50 s per episode on 2 shared cores (``nthread`` 2).
 """
 
 from __future__ import annotations
@@ -203,13 +212,32 @@ class RelocateScriptedExpert:
 # --- pen --------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PenPlannerConfig:
-    """Budget and cost of the pen planner (data, so it is recorded with the expert's name)."""
+    """Budget and cost of the pen planner (data, so it is recorded with the expert's name).
+
+    Attributes:
+        samples: Plans rolled out per sampling round (the current plan and, with
+            ``hold_candidate``, "hold the hand where it is" included).
+        horizon: Planning horizon in control steps.
+        knots: Control knots over the horizon (linear interpolation between them).
+        noise: Std of the Gaussian noise on every knot (actions in ``[-1, 1]``).
+        iterations: Sampling rounds per control step, each around the previous round's best
+            plan (kept as sample 0, so the best objective never gets worse).
+        orientation_weight, distance_weight, velocity_weight: Per-step cost weights of
+            ``1 - cos`` (pen axis to target axis), the squared pen-to-``eps_ball`` distance
+            and the pen's squared translational velocity.
+        margin, margin_weight: Extra squared-distance cost beyond ``margin``.
+        bonus_weight: Weight of mj_envs' near-goal reward bonuses (10 and 50).
+        hold_candidate: Sample 1 holds the hand at its current joint angles.
+        drop_penalty, drop_height: Per-step cost while the pen is below ``drop_height``.
+        nthread: Threads of ``mujoco.rollout``.
+        seed: Sampler seed, combined with the env's reset seed.
+    """
 
     samples: int = 64
-    horizon: int = 16
-    knots: int = 4
-    noise: float = 0.15
-    iterations: int = 1
+    horizon: int = 20
+    knots: int = 6
+    noise: float = 0.4
+    iterations: int = 2
     orientation_weight: float = 1.0
     distance_weight: float = 20.0
     velocity_weight: float = 0.0
@@ -230,7 +258,8 @@ class PenPlannerExpert:
         config: Budget and cost.
     """
 
-    name: str = "adroit-pen-mpc-v1"
+    name: str = "adroit-pen-mpc-v2"
+    """v2: the 64 x 20 step, 6-knot, noise 0.4, 2-round budget (v1: 64 x 16, 4 knots, 0.15, 1 round)."""
 
     def __init__(self, config: PenPlannerConfig | None = None):
         import mujoco
