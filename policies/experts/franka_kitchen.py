@@ -113,8 +113,9 @@ class Phase:
             goes, instead of moving the end effector along a line (``False``).
         close_within: Close the gripper once the position error is below this (m); 0: never.
         stall: The phase also ends once the position error has shrunk by less than this (m) in one
-            step, after at least 3 steps (a target the arm cannot reach ends the phase as soon as
-            the arm has stopped getting closer, not at ``steps``); 0: never.
+            step, after more than the expert's ``stall_after`` (6) steps (a target the arm cannot
+            reach ends the phase as soon as the arm has stopped getting closer, not at ``steps``;
+            checked earlier, the servos' slow start ended some approaches too soon); 0: never.
         until: ``(env) -> bool``: the phase also ends once this holds (for example a door angle).
         tip: The target is for a point this far (m) beyond the ``end_effector`` site along the
             approach (the fingertips: ~0.05), not for the site itself.
@@ -144,7 +145,7 @@ class KitchenScriptedExpert:
         max_speed: Cap of the commanded end-effector speed (m/s).
     """
 
-    name: str = "kitchen-dls-v3"
+    name: str = "kitchen-dls-v4"
 
     def __init__(self, task: str, damping: float = 0.05, kp: float | None = None, kr: float = 8.0,
                  max_speed: float = 1.5):
@@ -188,6 +189,7 @@ class KitchenScriptedExpert:
         self.pull_joint = False
         self.grasp_depth = GRASP_DEPTH
         self.stall = 0.004
+        self.stall_after = 6
         # The left door's script (_ldoor_script): grasp pose, release angle, door-frame waypoints.
         # Values from a random search (40 reset seeds) over the timings and waypoints, checked on
         # 200 held-out seeds (README).
@@ -480,7 +482,7 @@ class KitchenScriptedExpert:
             dq, dist = self._ik(env, pos, rot, phase.speed or self.max_speed)
             action[:7] = self._arm_action(env, dq)
         self._t += 1
-        stalled = bool(phase.stall and self._t > 3 and self._last_dist - dist < phase.stall)
+        stalled = bool(phase.stall and self._t > self.stall_after and self._last_dist - dist < phase.stall)
         self._last_dist = dist
         done = phase.until is not None and phase.until(env)
         if self._phase + 1 < len(self._phases) and (self._t >= phase.steps or stalled or done
