@@ -29,7 +29,7 @@ opening along world x; every target is read off the current state):
   its hinge axis, the target angle kept ahead of the door's angle. The grasp holds by friction.
 * ``ldoor_open``: the handle leaves the arm's reach long before the door reaches its goal, so:
   grasp the handle (gripper turned 0.3 rad left and 0.16 rad up, 7 cm below the handle's middle)
-  and pull the door to ~-0.44 rad, let go, reach round the door's free edge and push the door
+  and pull the door to -0.42 rad, let go, reach round the door's free edge and push the door
   open from the inside, the target kept ahead of the door's angle (:meth:`_ldoor_script`).
 
 The success rates these reach are in the README (below the issue's 90% bar on three tasks,
