@@ -25,3 +25,18 @@ def gl_backend() -> str:
     except GLBackendError as exc:
         pytest.skip(f"headless rendering unavailable: {exc}")
     return backend
+
+
+@pytest.fixture
+def suite_env():
+    """``suite_env(suite, task, render)``: ``suite.make_env(task, render)``, closed after the test."""
+    envs = []
+
+    def _make(suite, task: str, render=None):
+        env = suite.make_env(task, render)
+        envs.append(env)
+        return env
+
+    yield _make
+    for env in envs:
+        env.close()

@@ -26,32 +26,15 @@ needs_adroit = pytest.mark.skipif(
 
 
 @pytest.fixture
-def make_env(gl_backend: str):
-    envs = []
-
-    def _make(task: str, render: bool = True):
-        env = SUITE.make_env(task, RenderSettings(width=SIZE, height=SIZE, backend=gl_backend) if render else None)
-        envs.append(env)
-        return env
-
-    yield _make
-    for env in envs:
-        env.close()
+def make_env(suite_env, gl_backend: str):
+    return lambda task, render=True: suite_env(
+        SUITE, task, RenderSettings(width=SIZE, height=SIZE, backend=gl_backend) if render else None)
 
 
 @pytest.fixture
-def make_sim_env():
+def make_sim_env(suite_env):
     """An env that cannot render (no GL needed)."""
-    envs = []
-
-    def _make(task: str):
-        env = SUITE.make_env(task, None)
-        envs.append(env)
-        return env
-
-    yield _make
-    for env in envs:
-        env.close()
+    return lambda task: suite_env(SUITE, task, None)
 
 
 # --- no simulator needed -------------------------------------------------------------------

@@ -24,17 +24,9 @@ needs_dmc = pytest.mark.skipif(importlib.util.find_spec("dm_control") is None,
 
 
 @pytest.fixture
-def make_env(gl_backend: str):
-    envs = []
-
-    def _make(task: str, render: bool = True):
-        env = SUITE.make_env(task, RenderSettings(width=SIZE, height=SIZE, backend=gl_backend) if render else None)
-        envs.append(env)
-        return env
-
-    yield _make
-    for env in envs:
-        env.close()
+def make_env(suite_env, gl_backend: str):
+    return lambda task, render=True: suite_env(
+        SUITE, task, RenderSettings(width=SIZE, height=SIZE, backend=gl_backend) if render else None)
 
 
 # --- no simulator needed -------------------------------------------------------------------

@@ -33,20 +33,15 @@ def settings(gl_backend: str) -> RenderSettings:
 
 
 @pytest.fixture
-def make_env(request: pytest.FixtureRequest, gl_backend: str):
+def make_env(request: pytest.FixtureRequest, suite_env, gl_backend: str):
     """Make envs, closed after the test (any use skips the test if GL does not work)."""
-    envs = []
 
     def _make(task: str, render: RenderSettings | None | str = "default"):
         if render == "default":
             render = request.getfixturevalue("settings")
-        env = SUITE.make_env(task, render)
-        envs.append(env)
-        return env
+        return suite_env(SUITE, task, render)
 
-    yield _make
-    for env in envs:
-        env.close()
+    return _make
 
 
 def _expert_steps(env, expert, n: int) -> None:

@@ -34,17 +34,8 @@ needs_trifinger = pytest.mark.skipif(
 
 
 @pytest.fixture
-def make_env():
-    envs = []
-
-    def _make(task: str, render: bool = True):
-        env = SUITE.make_env(task, RenderSettings(width=SIZE, height=SIZE) if render else None)
-        envs.append(env)
-        return env
-
-    yield _make
-    for env in envs:
-        env.close()
+def make_env(suite_env):
+    return lambda task, render=True: suite_env(SUITE, task, RenderSettings(width=SIZE, height=SIZE) if render else None)
 
 
 # --- no simulator needed -------------------------------------------------------------------
