@@ -386,12 +386,13 @@ class FrankaKitchenSuite(Suite):
         return FrankaKitchenTaskEnv(self, task, render)
 
     def make_expert(self, task: str) -> Expert:
-        """The scripted Jacobian controller for ``task``."""
+        """The scripted Jacobian controller for ``task``, its parameters planned per episode
+        (:class:`~evalkit.policies.experts.franka_kitchen.KitchenPlanningExpert`)."""
         self.check_task(task)
         self.check_available()
-        from evalkit.policies.experts.franka_kitchen import KitchenScriptedExpert
+        from evalkit.policies.experts.franka_kitchen import KitchenPlanningExpert
 
-        return KitchenScriptedExpert(task)
+        return KitchenPlanningExpert(task)
 
     def demo_attempts_factor(self, task: str) -> int:
         """``ldoor_open``'s expert keeps under a tenth of its episodes (README): it may try 24 per

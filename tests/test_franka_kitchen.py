@@ -386,8 +386,10 @@ def test_run_without_camera_evaluates_both_protocol_cameras(tmp_path: Path, gl_b
 def test_ldoor_expert_pushes_the_door_open_from_inside() -> None:
     """The left-door script pulls the door by its handle only to its release angle, lets go, and
     the push from the inside does the rest (seed 12: a reset whose handle is in reach)."""
+    from evalkit.policies.experts.franka_kitchen import KitchenScriptedExpert
+
     env = SUITE.make_env("ldoor_open", render=None)
-    expert = SUITE.make_expert("ldoor_open")
+    expert = KitchenScriptedExpert("ldoor_open")
     env.reset(12)
     expert.reset(env)
     qadr = env.model.jnt_qposadr[env.model.joint("left_hinge_cabinet").id]
@@ -407,3 +409,44 @@ def test_demo_attempts_factor() -> None:
     """ensure_demos may try 24 left-door episodes per demo wanted (its expert keeps ~10%), 4 elsewhere."""
     assert SUITE.demo_attempts_factor("ldoor_open") == 24
     assert {SUITE.demo_attempts_factor(t) for t in SUITE.tasks if t != "ldoor_open"} == {4}
+
+
+@needs_kitchen
+@pytest.mark.sim
+def test_planning_expert_repeats_the_variant_it_simulated() -> None:
+    """Seed 6004: the knob script's defaults fail; the planning expert simulates them and the next
+    variant from the start state, restores that state, and its episode repeats the plan exactly."""
+    from evalkit.policies.experts.franka_kitchen import KitchenPlanningExpert, KitchenScriptedExpert
+
+    env = SUITE.make_env("knob1_on", render=None)
+    env.reset(6004)
+    script = KitchenScriptedExpert("knob1_on")
+    script.reset(env)
+    default = SUITE.episode_metrics([env.step(script.act(env)) for _ in range(50)])
+    assert default["success"] == 0.0
+
+    env.reset(6004)
+    start = env.get_state()
+    expert = SUITE.make_expert("knob1_on")
+    assert isinstance(expert, KitchenPlanningExpert)
+    expert.reset(env)
+    np.testing.assert_array_equal(env.get_state(), start)  # planning leaves the start state as it was
+    assert expert.chosen == 1 and expert.planned_solved_steps > 5
+    metrics = SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(50)])
+    assert metrics["success"] == 1.0 and metrics["solved_steps"] == expert.planned_solved_steps
+
+
+def test_script_variants_are_fixed_and_within_their_ranges() -> None:
+    """The defaults first, then draws from VARIANT_RANGES, the same list on every call."""
+    from evalkit.policies.experts.franka_kitchen import N_VARIANTS, VARIANT_RANGES, script_variants
+
+    for task, ranges in VARIANT_RANGES.items():
+        variants = script_variants(task)
+        assert len(variants) == N_VARIANTS[task] and variants[0] == {}
+        assert variants == script_variants(task)
+        for kw in variants[1:]:
+            assert set(kw) == set(ranges)
+            assert all(ranges[k][0] <= v <= ranges[k][1] for k, v in kw.items())
+    assert script_variants("light_on") == [{}]
+    with pytest.raises(EvalkitError, match="no variant ranges"):
+        script_variants("light_on", 3)

@@ -32,11 +32,17 @@ opening along world x; every target is read off the current state):
   and pull the door to -0.42 rad, let go, reach round the door's free edge and push the door
   open from the inside, the target kept ahead of the door's angle (:meth:`_ldoor_script`).
 
-The success rates these reach are in the README (below the issue's 90% bar on three tasks,
+The suite's expert is :class:`KitchenPlanningExpert`: at each reset it simulates the script with
+a fixed list of parameter variants (:func:`script_variants`: the defaults, then draws from
+:data:`VARIANT_RANGES`) from the episode's start state and runs the first that succeeds. The
+scripts fail on some resets (desk shift, arm pose) and not others, and a variant tuned
+differently often solves a reset the defaults fail: knob1_on rises from ~80% to ~96%.
+
+The success rates these reach are in the README (below the issue's 90% bar on two tasks,
 for reasons measured there: arm reach and the arm's joint speeds within 50 steps).
 
-The expert reads the simulator through the env's ``model``/``data`` (no noise) and keeps
-only its phase counter between steps.
+The scripted expert reads the simulator through the env's ``model``/``data`` (no noise) and
+keeps only its phase counter between steps.
 """
 
 from __future__ import annotations
@@ -517,3 +523,106 @@ class KitchenScriptedExpert:
                 limits = np.where(np.abs(step) > 1e-12, room / step, np.inf)
             a = a + step * float(np.clip(np.min(limits), 0.0, 1.0))
         return a * (CART_VEL_CAP / float(getattr(env, "action_scale", CART_VEL_CAP)))
+
+
+VARIANT_RANGES: dict[str, dict[str, tuple[float, float]]] = {
+    "knob1_on": {"knob_preturn": (-0.6, -0.2), "turn_lead": (1.0, 1.7), "kr": (7.0, 12.0),
+                 "rot_weight_far": (0.2, 0.6), "onto_tol": (0.008, 0.016), "front_tol": (0.025, 0.06),
+                 "stall": (0.002, 0.006)},
+    "micro_open": {"door_pitch": (-0.65, -0.35), "door_yaw": (0.0, 0.5), "pull_speed": (0.8, 1.3),
+                   "door_lead": (-0.45, -0.24), "turn_frac": (0.0, 0.6), "front": (0.08, 0.11),
+                   "grasp_depth": (0.026, 0.032), "front_tol": (0.055, 0.075), "onto_tol": (0.02, 0.032)},
+    "ldoor_open": {"front_tol": (0.06, 0.11), "onto_tol": (0.022, 0.037), "front": (0.068, 0.09),
+                   "release": (-0.45, -0.27), "waypoint_tol": (0.06, 0.08), "push_lead": (-0.58, -0.38),
+                   "push_speed": (1.5, 2.3), "beside_y": (0.085, 0.13), "in_x": (0.41, 0.44),
+                   "deep_x": (0.31, 0.34), "push_yaw": (0.34, 0.63)},
+}
+"""Ranges from which :class:`KitchenPlanningExpert` draws its script variants (the ranges the
+scripts' random searches covered around their defaults; keys of ``ldoor_open`` are entries of
+:attr:`KitchenScriptedExpert.ldoor`, the others attributes of the expert)."""
+
+N_VARIANTS = {"knob1_on": 20, "micro_open": 40, "ldoor_open": 10, "light_on": 1, "sdoor_open": 1}
+"""Script variants :class:`KitchenPlanningExpert` may simulate per episode (the defaults first)."""
+VARIANT_SEED = 0
+"""Seed of the generator that draws the variants (the same list for every episode and run)."""
+
+
+def script_variants(task: str, n: int | None = None, seed: int = VARIANT_SEED) -> list[dict[str, float]]:
+    """The defaults (``{}``) followed by ``n - 1`` parameter sets drawn uniformly from
+    :data:`VARIANT_RANGES` with ``seed``; ``n`` defaults to :data:`N_VARIANTS`."""
+    n = N_VARIANTS[task] if n is None else int(n)
+    if n < 1:
+        raise EvalkitError(f"franka_kitchen planning expert: need at least 1 variant, got {n}")
+    ranges = VARIANT_RANGES.get(task, {})
+    if n > 1 and not ranges:
+        raise EvalkitError(f"franka_kitchen planning expert: {task} has no variant ranges")
+    rng = np.random.default_rng(seed)
+    return [{}] + [{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()} for _ in range(n - 1)]
+
+
+class KitchenPlanningExpert:
+    """Plans each episode by simulating script variants from its start state.
+
+    At :meth:`reset` the expert saves the env's simulator state, runs the scripted controller
+    (:class:`KitchenScriptedExpert`) with each parameter set of :func:`script_variants` for the
+    whole episode on the env itself, restoring the saved state after each, and keeps the first
+    variant whose episode succeeds (solved on more than 5 steps), else the one solved on the most
+    steps. :meth:`act` then runs that variant's controller, which repeats the simulated episode
+    exactly (the env's transition depends on the restored MuJoCo state only). The scripts'
+    failures depend on the reset (desk shift, arm pose) more than on chance, so a variant tuned
+    differently often solves a reset the defaults fail.
+
+    Args:
+        task: One of the suite's tasks.
+        n_variants: Variants to try at most; ``None``: :data:`N_VARIANTS` for the task.
+    """
+
+    name: str = "kitchen-dls-v4-plan1"
+
+    def __init__(self, task: str, n_variants: int | None = None):
+        from evalkit.envs.franka_kitchen import HORIZON, SOLVED_STEPS_TO_SUCCEED
+
+        self.task = task
+        self.variants = script_variants(task, n_variants)
+        self._horizon, self._need = HORIZON, SOLVED_STEPS_TO_SUCCEED
+        self._expert = self._make(0)
+        self.chosen: int = 0
+        """Index (in :attr:`variants`) of the variant the current episode runs."""
+        self.planned_solved_steps: int = 0
+        """Solved steps of the chosen variant's simulated episode."""
+
+    def _make(self, index: int) -> KitchenScriptedExpert:
+        ex = KitchenScriptedExpert(self.task)
+        for key, value in self.variants[index].items():
+            if self.task == "ldoor_open":
+                ex.ldoor[key] = value
+            else:
+                setattr(ex, key, value)
+        ex._phases = ex._script()
+        return ex
+
+    def reset(self, env: "TaskEnv") -> None:
+        """Simulate the variants from ``env``'s current (start) state and pick one."""
+        start = env.get_state()
+        best = (-1, 0)
+        try:
+            for index in range(len(self.variants)):
+                ex = self._make(index)
+                ex.reset(env)
+                solved = 0
+                for _ in range(self._horizon):
+                    solved += bool(env.step(ex.act(env)).success)
+                env.set_state(start)
+                if solved > best[0]:
+                    best = (solved, index)
+                if solved > self._need:
+                    break
+        finally:
+            env.set_state(start)
+        self.planned_solved_steps, self.chosen = best
+        self._expert = self._make(self.chosen)
+        self._expert.reset(env)
+
+    def act(self, env: "TaskEnv") -> np.ndarray:
+        """The chosen variant's action, ``float32 [9]``."""
+        return self._expert.act(env)
