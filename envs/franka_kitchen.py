@@ -54,7 +54,11 @@ with this model's ranges, and the kettle: its original slide joints ``Tx, Ty, Tz
 3.0 each) become the free joint's position, and its three hinges (range 6.28) become the
 rotation angle from its start orientation (this model gives the kettle a free joint).
 
-Reset (R3M's ``KitchenFrankaRandomDesk``): the model's keyframe 0, robot joints perturbed by
+Reset (R3M's ``KitchenFrankaRandomDesk``): the robot starts from the original's start pose, its
+keyframe 1 ("obtained from one of the RPL demonstrations", mj_envs ``relay_kitchen``: arm posture
+within 0.08 rad of this model's keyframe 0, fingers open at 0.04, and that keyframe's small joint
+velocities; :data:`ORIGINAL_START_QPOS`, :data:`ORIGINAL_START_QVEL`), the objects from this model's
+keyframe 0 (all articulated objects at 0, as in the original's), robot joints perturbed by
 ``0.05 (u - 0.5) x range`` (up to +-2.5% of each joint's range), and the desk body shifted by
 ``U(-0.1, 0.1)`` per axis, redrawn while the start pose has more than 4 contacts (the 4 of
 the kettle resting on the oven). Everything is drawn from ``np.random.default_rng(seed)``.
@@ -100,6 +104,15 @@ ACTION_SCALE = 2.0 * np.pi
 """Action ``a`` in ``[-1, 1]`` is a joint velocity of ``ACTION_SCALE * a`` rad/s (m/s for fingers): the
 original's ``vel_range`` of +-4 pi / 2 for every actuator (RoboHive ``relay_kitchen/assets/
 franka_kitchen.config``), which its ``act_mode="vel"`` un-normalises the action with."""
+
+ORIGINAL_START_QPOS = np.array([0.101020992, -1.76349747, 1.88974607, -2.4766171, 0.325189114, 0.82909441,
+                                1.62463629, 0.039976038, 0.0399791002])
+"""The 9 robot joints of the original's start pose: keyframe 1 of mj_envs' ``relay_kitchen/assets/
+franka_kitchen.xml``, which ``KitchenBase`` copies into ``init_qpos`` (this model has only keyframe 0,
+whose arm differs by up to 0.08 rad and whose fingers are closed)."""
+ORIGINAL_START_QVEL = np.array([-0.0124094905, 0.000307730486, 0.0210558046, -0.0211170651, 0.0128676305,
+                                0.0264535546, -0.00749515183, -0.000134369839, 0.000250969693])
+"""The same keyframe's robot joint velocities (``init_qvel``; the objects' are ~0)."""
 
 ROBOT_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8)) + (
     "robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
@@ -261,6 +274,7 @@ class FrankaKitchenTaskEnv(TaskEnv):
 
     def _start_qpos(self, rng: np.random.Generator) -> np.ndarray:
         qpos = self._key_qpos.copy()
+        qpos[:9] = ORIGINAL_START_QPOS
         span = self._robot_range[:, 1] - self._robot_range[:, 0]
         qpos[:9] += ROBOT_NOISE * (rng.uniform(size=9) - 0.5) * span
         return qpos
@@ -276,6 +290,7 @@ class FrankaKitchenTaskEnv(TaskEnv):
             mj.mj_resetData(m, d)
             d.qpos[:] = qpos
             d.qvel[:] = 0.0
+            d.qvel[:9] = ORIGINAL_START_QVEL
             d.ctrl[:] = np.clip(qpos[:9], self._pos_bound[:, 0], self._pos_bound[:, 1])
             mj.mj_forward(m, d)
             if d.ncon <= MAX_START_CONTACTS:
@@ -363,17 +378,19 @@ class FrankaKitchenSuite(Suite):
     packages: ClassVar[tuple[str, ...]] = ("gymnasium-robotics", "mujoco")
 
     def benchmark_tag(self) -> str:
-        """E.g. ``kitchen-r3m5v2-gymrobotics1.4.2-assets-mujoco3.3.0``.
+        """E.g. ``kitchen-r3m5v3-gymrobotics1.4.2-assets-mujoco3.3.0``.
 
         Names what differs from the original (mj_envs kitchen v3 on mujoco-py): the
         rebuilt tasks (``r3m5``: R3M's five tasks, reset noise, success rule, cameras,
         noise-free proprioception, the kettle's free joint scored as the original's six
-        joints; ``v2``: actions scaled by the original's +-2 pi rad/s, where v1 used +-2), the
+        joints; ``v2``: actions scaled by the original's +-2 pi rad/s, where v1 used +-2; ``v3``:
+        the robot starts from the original's start pose, its keyframe 1 with open fingers, where
+        v1 and v2 started from this model's keyframe 0), the
         Gymnasium-Robotics kitchen assets and their version, and the MuJoCo version. Render
         settings and resolution are named by the run's benchmark id.
         """
         v = self.versions()
-        return f"kitchen-r3m5v2-gymrobotics{v['gymnasium-robotics']}-assets-mujoco{v['mujoco']}"
+        return f"kitchen-r3m5v3-gymrobotics{v['gymnasium-robotics']}-assets-mujoco{v['mujoco']}"
 
     def task_spec(self, task: str) -> TaskSpec:
         """50 steps, 9-D joint-velocity actions in ``[-1, 1]``, 9-D proprioception."""

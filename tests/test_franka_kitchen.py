@@ -197,12 +197,16 @@ def test_reset_deterministic_and_noise_bounds(make_env) -> None:
     np.testing.assert_array_equal(fresh.get_state(), state)
     np.testing.assert_array_equal(fresh.render("left_cap2"), frame)
     assert not np.array_equal(other_state, state) and not np.array_equal(other_frame, frame)
-    # Noise bounds: robot joints within +-2.5% of range of the keyframe, desk within +-0.1.
-    key = env.model.key_qpos[0][:9]
+    # Noise bounds: robot joints within +-2.5% of range of the original's start pose, desk within +-0.1.
+    from evalkit.envs.franka_kitchen import ORIGINAL_START_QPOS, ORIGINAL_START_QVEL
+
+    key = ORIGINAL_START_QPOS
     span = env.model.jnt_range[:9, 1] - env.model.jnt_range[:9, 0]
     for seed in range(8):
         env.reset(seed)
-        assert np.all(np.abs(env.data.qpos[:7] - key[:7]) <= 0.025 * span[:7] + 1e-9)
+        assert np.all(np.abs(env.data.qpos[:9] - key) <= 0.025 * span + 1e-9)
+        np.testing.assert_array_equal(env.data.qvel[:9], ORIGINAL_START_QVEL)
+        assert np.all(env.data.qpos[7:9] > 0.035)  # the fingers start open, as the original's
         assert np.all(np.abs(env.desk_shift) <= 0.1) and env.data.ncon <= 4
     assert np.all(np.abs(shift) <= 0.1)
 
@@ -414,24 +418,25 @@ def test_demo_attempts_factor() -> None:
 @needs_kitchen
 @pytest.mark.sim
 def test_planning_expert_repeats_the_variant_it_simulated() -> None:
-    """Seed 6004: the knob script's defaults fail; the planning expert simulates them and the next
-    variant from the start state, restores that state, and its episode repeats the plan exactly."""
+    """Seed 6039: the knob script's defaults fail; the planning expert simulates variants from the
+    start state until one succeeds (the fifth), restores that state, and its episode repeats the plan
+    exactly."""
     from evalkit.policies.experts.franka_kitchen import KitchenPlanningExpert, KitchenScriptedExpert
 
     env = SUITE.make_env("knob1_on", render=None)
-    env.reset(6004)
+    env.reset(6039)
     script = KitchenScriptedExpert("knob1_on")
     script.reset(env)
     default = SUITE.episode_metrics([env.step(script.act(env)) for _ in range(50)])
     assert default["success"] == 0.0
 
-    env.reset(6004)
+    env.reset(6039)
     start = env.get_state()
     expert = SUITE.make_expert("knob1_on")
     assert isinstance(expert, KitchenPlanningExpert)
     expert.reset(env)
     np.testing.assert_array_equal(env.get_state(), start)  # planning leaves the start state as it was
-    assert expert.chosen == 1 and expert.planned_solved_steps > 5
+    assert expert.chosen == 4 and expert.planned_solved_steps > 5
     metrics = SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(50)])
     assert metrics["success"] == 1.0 and metrics["solved_steps"] == expert.planned_solved_steps
 
