@@ -412,7 +412,7 @@ class FrankaKitchenSuite(Suite):
         return KitchenPlanningExpert(task)
 
     def demo_attempts_factor(self, task: str) -> int:
-        """``ldoor_open``'s expert keeps under a tenth of its episodes (README): it may try 24 per
+        """``ldoor_open``'s expert keeps ~12% of its episodes (README): it may try 24 per
         demo wanted; the other tasks 4."""
         return 24 if task == "ldoor_open" else 4
 

@@ -410,7 +410,7 @@ def test_ldoor_expert_pushes_the_door_open_from_inside() -> None:
 
 
 def test_demo_attempts_factor() -> None:
-    """ensure_demos may try 24 left-door episodes per demo wanted (its expert keeps ~10%), 4 elsewhere."""
+    """ensure_demos may try 24 left-door episodes per demo wanted (its expert keeps ~12%), 4 elsewhere."""
     assert SUITE.demo_attempts_factor("ldoor_open") == 24
     assert {SUITE.demo_attempts_factor(t) for t in SUITE.tasks if t != "ldoor_open"} == {4}
 

@@ -36,7 +36,7 @@ The suite's expert is :class:`KitchenPlanningExpert`: at each reset it simulates
 a fixed list of parameter variants (:func:`script_variants`: the defaults, then draws from
 :data:`VARIANT_RANGES`) from the episode's start state and runs the first that succeeds. The
 scripts fail on some resets (desk shift, arm pose) and not others, and a variant tuned
-differently often solves a reset the defaults fail: knob1_on rises from ~80% to ~96%.
+differently often solves a reset the defaults fail: knob1_on rises from 87% to 98% (README).
 
 The success rates these reach are in the README (below the issue's 90% bar on two tasks,
 for reasons measured there: arm reach and the arm's joint speeds within 50 steps).
