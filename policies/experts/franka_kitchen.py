@@ -36,7 +36,7 @@ The suite's expert is :class:`KitchenPlanningExpert`: at each reset it simulates
 a fixed list of parameter variants (:func:`script_variants`: the defaults, then draws from
 :data:`VARIANT_RANGES`) from the episode's start state and runs the first that succeeds. The
 scripts fail on some resets (desk shift, arm pose) and not others, and a variant tuned
-differently often solves a reset the defaults fail: knob1_on rises from 87% to 98% (README).
+differently often solves a reset the defaults fail: knob1_on rises from 87% to 96% (README).
 
 The success rates these reach are in the README (below the issue's 90% bar on two tasks,
 for reasons measured there: arm reach and the arm's joint speeds within 50 steps).
@@ -190,6 +190,7 @@ class KitchenScriptedExpert:
         self.close_steps = 2
         self.knob_joint = True
         self.knob_preturn = KNOB_PRETURN
+        self.knob_front_tol, self.knob_onto_tol = 0.035, 0.012  # the knob's approach tolerances (m)
         self.door_yaw = 0.0
         self.door_pitch = 0.0
         self.pull_joint = False
@@ -243,8 +244,8 @@ class KitchenScriptedExpert:
             return (self._site(env, site) + [0.0, -KNOB_DEPTH, 0.0],
                     _rot_y(min(angle + self.turn_lead, 1.9)) @ FORWARD)
 
-        return [Phase(front, OPEN, 25, 0.035, latch=True, joint=self.knob_joint, stall=self.stall),
-                Phase(onto, OPEN, 4, 0.012),
+        return [Phase(front, OPEN, 25, self.knob_front_tol, latch=True, joint=self.knob_joint, stall=self.stall),
+                Phase(onto, OPEN, 4, self.knob_onto_tol),
                 Phase(turn, CLOSE, 50)]
 
     def _light_script(self) -> list[Phase]:
@@ -527,7 +528,7 @@ class KitchenScriptedExpert:
 
 VARIANT_RANGES: dict[str, dict[str, tuple[float, float]]] = {
     "knob1_on": {"knob_preturn": (-0.6, -0.2), "turn_lead": (1.0, 1.7), "kr": (7.0, 12.0),
-                 "rot_weight_far": (0.2, 0.6), "onto_tol": (0.008, 0.016), "front_tol": (0.025, 0.06),
+                 "rot_weight_far": (0.2, 0.6), "knob_onto_tol": (0.008, 0.016), "knob_front_tol": (0.025, 0.06),
                  "stall": (0.002, 0.006)},
     "micro_open": {"door_pitch": (-0.65, -0.35), "door_yaw": (0.0, 0.5), "pull_speed": (0.8, 1.3),
                    "door_lead": (-0.45, -0.24), "turn_frac": (0.0, 0.6), "front": (0.08, 0.11),
@@ -577,7 +578,9 @@ class KitchenPlanningExpert:
         n_variants: Variants to try at most; ``None``: :data:`N_VARIANTS` for the task.
     """
 
-    name: str = "kitchen-dls-v4-plan1"
+    name: str = "kitchen-dls-v4-plan2"
+    """plan2: the knob variants' approach tolerances take effect (plan1 drew them into attributes the
+    knob script did not read)."""
 
     def __init__(self, task: str, n_variants: int | None = None):
         from evalkit.envs.franka_kitchen import HORIZON, SOLVED_STEPS_TO_SUCCEED
