@@ -411,11 +411,6 @@ class FrankaKitchenSuite(Suite):
 
         return KitchenPlanningExpert(task)
 
-    def demo_attempts_factor(self, task: str) -> int:
-        """``ldoor_open``'s expert keeps ~12% of its episodes (README): it may try 24 per
-        demo wanted; the other tasks 4."""
-        return 24 if task == "ldoor_open" else 4
-
     def episode_metrics(self, steps: Sequence[StepResult]) -> dict[str, float]:
         """``success``: solved on more than 5 steps (the original); ``solved_steps``: how many."""
         if not steps:

@@ -387,13 +387,13 @@ def test_run_without_camera_evaluates_both_protocol_cameras(tmp_path: Path, gl_b
 
 @needs_kitchen
 @pytest.mark.sim
-def test_ldoor_expert_pushes_the_door_open_from_inside() -> None:
-    """The left-door script pulls the door by its handle only to its release angle, lets go, and
-    the push from the inside does the rest (seed 12: a reset whose handle is in reach)."""
+def test_ldoor_grasp_script_pushes_the_door_open_from_inside() -> None:
+    """The left door's grasp script pulls the door by its handle only to its release angle, lets go,
+    and the push from the inside does the rest (seed 12: a reset whose handle is in reach)."""
     from evalkit.policies.experts.franka_kitchen import KitchenScriptedExpert
 
     env = SUITE.make_env("ldoor_open", render=None)
-    expert = KitchenScriptedExpert("ldoor_open")
+    expert = KitchenScriptedExpert("ldoor_open", script="grasp")
     env.reset(12)
     expert.reset(env)
     qadr = env.model.jnt_qposadr[env.model.joint("left_hinge_cabinet").id]
@@ -409,10 +409,41 @@ def test_ldoor_expert_pushes_the_door_open_from_inside() -> None:
     assert float(env.data.qpos[qadr]) < -1.0145  # within 0.15 x range of the goal -1.25
 
 
-def test_demo_attempts_factor() -> None:
-    """ensure_demos may try 24 left-door episodes per demo wanted (its expert keeps ~12%), 4 elsewhere."""
-    assert SUITE.demo_attempts_factor("ldoor_open") == 24
-    assert {SUITE.demo_attempts_factor(t) for t in SUITE.tasks if t != "ldoor_open"} == {4}
+@needs_kitchen
+@pytest.mark.sim
+@pytest.mark.parametrize("task, seed", [("ldoor_open", 6002), ("micro_open", 6000)])
+def test_hook_script_pushes_the_handle_bar_from_behind(task: str, seed: int) -> None:
+    """The hook scripts never open the gripper: the closed fingertips get in behind the handle's bar
+    (between the bar and the door's face) before the door moves, and the push opens the door; the left
+    door's hands over to the push from the inside after its release angle."""
+    from evalkit.policies.experts.franka_kitchen import HOOK_DOORS, TIP, KitchenScriptedExpert
+
+    env = SUITE.make_env(task, render=None)
+    expert = KitchenScriptedExpert(task)
+    assert expert.script == "hook"
+    joint, site = HOOK_DOORS[task]
+    m = env.model
+    jid = m.joint(joint).id
+    qadr, body = m.jnt_qposadr[jid], m.jnt_bodyid[jid]
+    bar_y = -float(m.site(site).pos[1])  # the bar's axis, in front of the door (door frame: -y)
+    env.reset(seed)
+    expert.reset(env)
+    steps, behind_when_moving = [], None
+    for _ in range(50):
+        action = expert.act(env)
+        assert np.all(action[7:] == -1.0)  # closed throughout
+        steps.append(env.step(action))
+        d = env.data
+        if behind_when_moving is None and d.qpos[qadr] < -0.02:
+            frame = d.xmat[body].reshape(3, 3)
+            ee = d.site("end_effector")
+            tip = ee.xpos + TIP * ee.xmat.reshape(3, 3)[:, 2]
+            behind_when_moving = -float((frame.T @ (tip - d.xpos[body]))[1])
+    assert behind_when_moving is not None and 0.03 < behind_when_moving < bar_y
+    assert SUITE.episode_metrics(steps)["success"] == 1.0
+    if "release" in expert.hook:
+        inside = -float((env.data.xmat[body].reshape(3, 3).T @ (tip - env.data.xpos[body]))[1])
+        assert expert._phase == len(expert._phases) - 1 and inside < 0.0  # pushing from behind the door
 
 
 @needs_kitchen
@@ -442,16 +473,31 @@ def test_planning_expert_repeats_the_variant_it_simulated() -> None:
 
 
 def test_script_variants_are_fixed_and_within_their_ranges() -> None:
-    """The defaults first, then draws from VARIANT_RANGES, the same list on every call."""
-    from evalkit.policies.experts.franka_kitchen import N_VARIANTS, VARIANT_RANGES, script_variants
+    """Each script's defaults first, then its HOOK_VARIANTS (hook) or draws from its VARIANT_RANGES, the
+    same list on every call."""
+    from evalkit.policies.experts.franka_kitchen import (HOOK_DEFAULTS, HOOK_VARIANTS, N_VARIANTS, SCRIPTS,
+                                                         VARIANT_RANGES, script_variants)
 
-    for task, ranges in VARIANT_RANGES.items():
+    for task, counts in N_VARIANTS.items():
+        assert set(counts) <= set(SCRIPTS[task])
         variants = script_variants(task)
-        assert len(variants) == N_VARIANTS[task] and variants[0] == {}
-        assert variants == script_variants(task)
-        for kw in variants[1:]:
-            assert set(kw) == set(ranges)
-            assert all(ranges[k][0] <= v <= ranges[k][1] for k, v in kw.items())
-    assert script_variants("light_on") == [{}]
-    with pytest.raises(EvalkitError, match="no variant ranges"):
-        script_variants("light_on", 3)
+        assert len(variants) == sum(counts.values()) and variants == script_variants(task)
+        assert script_variants(task, 1) == [{"script": next(iter(counts))}]
+        i = 0
+        for script, count in counts.items():
+            ranges = VARIANT_RANGES.get(task, {}).get(script, {})
+            assert variants[i] == {"script": script}
+            if script == "hook":
+                assert variants[i + 1:i + count] == [{"script": "hook", **kw} for kw in HOOK_VARIANTS[task]]
+                assert all(set(kw) <= set(HOOK_DEFAULTS[task]) for kw in HOOK_VARIANTS[task])
+                i += count
+                continue
+            for kw in variants[i + 1:i + count]:
+                assert kw.pop("script") == script and set(kw) == set(ranges)
+                assert all(ranges[k][0] <= v <= ranges[k][1] for k, v in kw.items())
+            i += count
+    assert script_variants("light_on") == [{"script": "sweep"}]
+    with pytest.raises(EvalkitError, match="at least 1"):
+        script_variants("light_on", 0)
+    with pytest.raises(UnknownNameError):
+        script_variants("kettle_lift")

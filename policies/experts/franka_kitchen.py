@@ -23,23 +23,29 @@ opening along world x; every target is read off the current state):
   (-x) past the switch.
 * ``sdoor_open``: open, in front of ``slide_site``, onto the handle, close, then slide
   along +x past the goal.
-* ``micro_open``: open, joint-space moves to ~10 cm in front of the handle and onto it, along the
-  handle's own frame (the microwave stands yawed by 0.3 rad) with the gripper pointing 0.55 rad
-  downwards (the handle sits below the robot base), close, then pull along the door's arc about
-  its hinge axis, the target angle kept ahead of the door's angle. The grasp holds by friction.
-* ``ldoor_open``: the handle leaves the arm's reach long before the door reaches its goal, so:
-  grasp the handle (gripper turned 0.3 rad left and 0.16 rad up, 7 cm below the handle's middle)
-  and pull the door to -0.42 rad, let go, reach round the door's free edge and push the door
-  open from the inside, the target kept ahead of the door's angle (:meth:`_ldoor_script`).
+* ``micro_open`` and ``ldoor_open``, script ``hook`` (the default, :meth:`_hook_script`): both
+  handles are vertical bars on stand-offs 11-13 cm in front of their doors. The closed fingertips go
+  (joint-space move) to one side of the bar, slide in behind it and push it towards the robot along
+  the door's arc about its hinge, the target kept ahead of the door's angle; no grasp. The left
+  door's bar leaves the arm's reach near -0.9 rad in about half the resets, so at -0.44 rad the
+  hand slides out past the door's free edge, reaches round it and pushes the door open from the
+  inside, the target kept ahead of the door's angle.
+* the same two, script ``grasp`` (kitchen-dls-v4's, tried when the hook fails): ``micro_open``: open,
+  joint-space moves to ~10 cm in front of the handle and onto it, along the handle's own frame (the
+  microwave stands yawed by 0.3 rad) with the gripper pointing 0.55 rad downwards (the handle sits
+  below the robot base), close, then pull along the door's arc, the grasp holding by friction;
+  ``ldoor_open``: grasp the handle (gripper turned 0.3 rad left and 0.16 rad up, 7 cm below the
+  handle's middle), pull the door to -0.42 rad, let go, reach round the free edge and push the door
+  open from the inside (:meth:`_ldoor_script`).
 
-The suite's expert is :class:`KitchenPlanningExpert`: at each reset it simulates the script with
-a fixed list of parameter variants (:func:`script_variants`: the defaults, then draws from
-:data:`VARIANT_RANGES`) from the episode's start state and runs the first that succeeds. The
+The suite's expert is :class:`KitchenPlanningExpert`: at each reset it simulates the task's scripts
+with a fixed list of parameter variants (:func:`script_variants`: each script's defaults, then draws
+from :data:`VARIANT_RANGES`) from the episode's start state and runs the first that succeeds. The
 scripts fail on some resets (desk shift, arm pose) and not others, and a variant tuned
 differently often solves a reset the defaults fail: knob1_on rises from 87% to 96% (README).
 
-The success rates these reach are in the README (below the issue's 90% bar on two tasks,
-for reasons measured there: arm reach and the arm's joint speeds within 50 steps).
+The success rates these reach are in the README (below the issue's 90% bar on ldoor_open, for
+reasons measured there: arm reach and the arm's joint speeds within 50 steps).
 
 The scripted expert reads the simulator through the env's ``model``/``data`` (no noise) and
 keeps only its phase counter between steps.
@@ -125,6 +131,7 @@ class Phase:
         until: ``(env) -> bool``: the phase also ends once this holds (for example a door angle).
         tip: The target is for a point this far (m) beyond the ``end_effector`` site along the
             approach (the fingertips: ~0.05), not for the site itself.
+        kp: Position gain (1/s) of this phase's line moves; ``None``: the expert's ``kp``.
     """
 
     target: Callable[[Any], tuple[np.ndarray, np.ndarray]]
@@ -138,6 +145,56 @@ class Phase:
     stall: float = 0.0
     until: Callable[[Any], bool] | None = None
     tip: float = 0.0
+    kp: float | None = None
+
+
+SCRIPTS: dict[str, tuple[str, ...]] = {
+    "knob1_on": ("turn",), "light_on": ("sweep",), "sdoor_open": ("slide",),
+    "ldoor_open": ("hook", "grasp"), "micro_open": ("hook", "grasp"),
+}
+"""Each task's scripts (:class:`KitchenScriptedExpert`'s ``script``), its default first. The doors have two:
+``hook`` (the closed fingers behind the handle's bar push it along the door's arc,
+:meth:`KitchenScriptedExpert._hook_script`) and ``grasp`` (the handle grasped and pulled; kitchen-dls-v4's)."""
+
+HOOK_DOORS = {"ldoor_open": ("left_hinge_cabinet", "hinge_site1"), "micro_open": ("microwave", "microhandle_site")}
+"""The hinge joint and handle site of each hooked door."""
+
+HOOK_DEFAULTS: dict[str, dict[str, float]] = {
+    "ldoor_open": dict(yaw=0.031, pitch=0.16, follow=0.0, dz=-0.165, x0=0.404, yf=0.095, y=0.095, x1=0.318,
+                       lead=-0.268, speed=1.89, ftol=0.054, tol1=0.03, fsteps=26, s1=2, kp=12.675,
+                       release=-0.416, beside_x=0.435, beside_y=0.023, in_x=0.403, in_y=0.065, deep_x=0.36,
+                       push_lead=-0.564, push_speed=2.289, push_yaw=0.356, push_dz=-0.111, w=3, wtol=0.042),
+    "micro_open": dict(yaw=-0.003, pitch=-0.337, follow=0.026, dz=0.1, x0=0.564, yf=0.117, y=0.073,
+                       x1=0.458, lead=-0.345, speed=1.522, ftol=0.058, tol1=0.016, fsteps=27, s1=5,
+                       kp=13.396),
+}
+"""The hook scripts' parameters (from random searches on reset seeds 6000-6199, README). Positions are
+in the door's frame (m; origin on the hinge axis, x along the door towards its free edge, ``y`` in front of
+its outer face), of the fingertips: ``x0, yf`` the joint-space approach (within ``ftol`` or ``fsteps``
+steps), ``x1, y`` behind the bar (within ``tol1`` or ``s1`` steps), then the push with the target
+``lead`` rad ahead of the door's angle at ``speed`` m/s and gain ``kp``; ``dz`` above the handle's middle;
+the gripper turned by ``yaw`` from facing the door (plus ``follow`` x the door's angle) and pitched by
+``pitch``. ``release`` (left door only): the door angle at which the hand slides out past the free edge
+(``beside_x, beside_y``), round it (``in_x, -in_y``, behind the door, ``push_dz``), along its inner face
+(``deep_x``) and pushes it open from the inside (``push_lead``, ``push_speed``, gripper turned by
+``push_yaw``), ``w`` steps or ``wtol`` m per waypoint."""
+
+HOOK_VARIANTS: dict[str, list[dict[str, float]]] = {
+    "ldoor_open": [
+        dict(yaw=0.137, pitch=0.207, dz=-0.163, x0=0.4, yf=0.093, y=0.093, x1=0.315, lead=-0.254, ftol=0.042,
+             tol1=0.026, kp=13.125, release=-0.441, beside_x=0.455, beside_y=0.016, in_x=0.412, in_y=0.056,
+             push_lead=-0.6, push_yaw=0.342, push_dz=-0.037, wtol=0.04),
+        dict(yaw=0.114, pitch=0.345, dz=-0.164, x0=0.393, yf=0.093, y=0.091, x1=0.324, lead=-0.275, speed=1.769,
+             ftol=0.063, kp=13.909, release=-0.4, beside_y=0.058, in_x=0.4, in_y=0.051, push_lead=-0.528,
+             push_dz=-0.124, wtol=0.04),
+    ],
+    "micro_open": [
+        dict(yaw=0.0, pitch=-0.58, follow=0.0, dz=0.06, x0=0.545, yf=0.121, y=0.071, x1=0.465, lead=-0.35,
+             speed=1.077, ftol=0.045, tol1=0.014, kp=12.72),
+    ],
+}
+"""Overrides of :data:`HOOK_DEFAULTS` that :class:`KitchenPlanningExpert` tries after the defaults, in
+this order: each from a random search over the reset seeds that the ones before it fail (README)."""
 
 
 class KitchenScriptedExpert:
@@ -145,29 +202,34 @@ class KitchenScriptedExpert:
 
     Args:
         task: One of the suite's tasks.
+        script: One of the task's :data:`SCRIPTS`; ``None``: its first.
         damping: DLS damping ``lambda``.
         kp: Position gain (1/s); ``None``: 14 for the door pulls, 10 otherwise.
         kr: Orientation gain (1/s).
         max_speed: Cap of the commanded end-effector speed (m/s).
     """
 
-    name: str = "kitchen-dls-v4"
+    name: str = "kitchen-dls-v5"
 
-    def __init__(self, task: str, damping: float = 0.05, kp: float | None = None, kr: float = 8.0,
-                 max_speed: float = 1.5):
+    def __init__(self, task: str, script: str | None = None, damping: float = 0.05, kp: float | None = None,
+                 kr: float = 8.0, max_speed: float = 1.5):
+        if task not in SCRIPTS:
+            raise UnknownNameError("franka_kitchen expert task", task, tuple(SCRIPTS))
+        script = SCRIPTS[task][0] if script is None else script
+        if script not in SCRIPTS[task]:
+            raise UnknownNameError(f"franka_kitchen {task} script", script, SCRIPTS[task])
         scripts = {
-            "knob1_on": self._knob_script,
-            "light_on": self._light_script,
-            "sdoor_open": self._slide_script,
-            "ldoor_open": self._ldoor_script,
-            "micro_open": lambda: self._door_script("microhandle_site", "microwave", -1.25),
+            "turn": self._knob_script,
+            "sweep": self._light_script,
+            "slide": self._slide_script,
+            "hook": self._hook_script,
+            "grasp": (self._ldoor_script if task == "ldoor_open"
+                      else lambda: self._door_script("microhandle_site", "microwave", -1.25)),
         }
-        if task not in scripts:
-            raise UnknownNameError("franka_kitchen expert task", task, tuple(scripts))
         import mujoco
 
         self._mujoco = mujoco
-        self.task = task
+        self.task, self.script = task, script
         if kp is None:  # the door pulls track their moving target more stiffly
             kp = 14.0 if task in ("ldoor_open", "micro_open") else 10.0
         self.damping, self.kp, self.kr, self.max_speed = damping, kp, kr, max_speed
@@ -212,7 +274,11 @@ class KitchenScriptedExpert:
             self.pull_speed, self.door_lead = 1.0, -0.3
             self.front, self.front_tol, self.onto_tol = 0.095, 0.065, 0.027
             self.grasp_depth = 0.03
-        self._script = scripts[task]
+        # The hook scripts (_hook_script): the closed fingers slide in behind the handle's bar and
+        # push it along the door's arc; the left door's hands over to a push from the inside.
+        # Values from random searches on reset seeds 6000-6199, checked on held-out seeds (README).
+        self.hook = dict(HOOK_DEFAULTS[task]) if task in HOOK_DEFAULTS else {}
+        self._script = scripts[script]
         self._phases: list[Phase] = self._script()
         self._phase = 0
         self._t = 0
@@ -350,6 +416,55 @@ class KitchenScriptedExpert:
                 Phase(onto, CLOSE, self.close_steps, joint=True),
                 Phase(pull, CLOSE, 50, joint=self.pull_joint, speed=self.pull_speed)]
 
+    def _hook_script(self) -> list[Phase]:
+        """Hook the closed fingers behind the door handle's bar and push the bar along the door's arc.
+
+        Both door handles are vertical bars on stand-offs, 11-13 cm in front of the door; the closed
+        fingertips go (joint-space move) to one side of the bar, slide in behind it and push it
+        towards the robot, the target kept ``lead`` ahead of the door's angle about its hinge. No grasp
+        is needed (the grasp script loses handles that the fingers reach only at the edge of the arm's
+        reach) and the push starts ~8 steps earlier. The left door's bar leaves the arm's reach near
+        -0.9 rad in about half the resets (README), so at ``release`` the hand slides out along the
+        gap past the door's free edge, reaches round it and pushes the door open from the inside.
+        Parameters: :data:`HOOK_DEFAULTS` (:attr:`hook`); targets in the door's frame follow the door
+        and the desk shift.
+        """
+        h = self.hook
+        joint, site = HOOK_DOORS[self.task]
+
+        def at(x: float, y: float, ahead: float = 0.0, dz: float | None = None, yaw: float | None = None):
+            def target(env: Any) -> tuple[np.ndarray, np.ndarray]:
+                m, d = env.model, env.data
+                jid = m.joint(joint).id
+                body = m.jnt_bodyid[jid]
+                anchor, frame = np.array(d.xanchor[jid]), d.xmat[body].reshape(3, 3)
+                point = d.xpos[body] + frame @ np.array([x, -y, h["dz"] if dz is None else dz])
+                point = anchor + _rot_z(ahead) @ (point - anchor)  # the hinge axis is world z
+                angle = self._qpos(env, joint)
+                closed_yaw = float(np.arctan2(frame[1, 0], frame[0, 0])) - angle
+                if yaw is None:  # the hook's orientation
+                    rot = _rot_z(closed_yaw + h["yaw"] + h["follow"] * angle) @ _rot_x(h["pitch"]) @ FORWARD
+                else:
+                    rot = _rot_z(closed_yaw + yaw) @ FORWARD
+                return point, rot
+            return target
+
+        phases = [Phase(at(h["x0"], max(h["yf"], h["y"])), CLOSE, int(h["fsteps"]), h["ftol"], latch=True,
+                        joint=True, tip=TIP),
+                  Phase(at(h["x1"], h["y"]), CLOSE, int(h["s1"]), h["tol1"], tip=TIP, kp=h["kp"])]
+        push = Phase(at(h["x1"], h["y"], ahead=h["lead"]), CLOSE, 50, speed=h["speed"], tip=TIP, kp=h["kp"])
+        if "release" not in h:
+            return phases + [push]
+        push.until = lambda env: self._qpos(env, joint) < h["release"]
+        w, tol, inside = int(h["w"]), h["wtol"], -h["in_y"]
+        return phases + [
+            push,
+            Phase(at(h["beside_x"], h["beside_y"], yaw=h["push_yaw"]), CLOSE, w, tol, tip=TIP, kp=h["kp"]),
+            Phase(at(h["in_x"], inside, dz=h["push_dz"], yaw=h["push_yaw"]), CLOSE, w, tol, tip=TIP, kp=h["kp"]),
+            Phase(at(h["deep_x"], inside, dz=h["push_dz"], yaw=h["push_yaw"]), CLOSE, w, tol, tip=TIP, kp=h["kp"]),
+            Phase(at(h["deep_x"], inside, ahead=h["push_lead"], dz=h["push_dz"], yaw=h["push_yaw"]), CLOSE, 50,
+                  speed=h["push_speed"], tip=TIP, kp=h["kp"])]
+
     # --- control -------------------------------------------------------------------------
     def reset(self, env: "TaskEnv") -> None:
         """Start the script from its first phase."""
@@ -423,12 +538,12 @@ class KitchenScriptedExpert:
         kp = m.actuator_gainprm[:7, 0]
         return (q_goal - d.qpos[:7] + d.qfrc_bias[:7] / kp) / scale
 
-    def _ik(self, env: Any, pos: np.ndarray, rot: np.ndarray, max_speed: float
+    def _ik(self, env: Any, pos: np.ndarray, rot: np.ndarray, max_speed: float, kp: float
             ) -> tuple[tuple[np.ndarray, np.ndarray], float]:
         mj, m, d = self._mujoco, env.model, env.data
         sid = m.site("end_effector").id
         err_p = pos - d.site_xpos[sid]
-        v = self.kp * err_p
+        v = kp * err_p
         speed = float(np.linalg.norm(v))
         if speed > max_speed:
             v *= max_speed / speed
@@ -486,7 +601,7 @@ class KitchenScriptedExpert:
             action[:7] = self._joint_action(env, self._q_goal)
             dist = float(np.linalg.norm(pos - env.data.site("end_effector").xpos))
         else:
-            dq, dist = self._ik(env, pos, rot, phase.speed or self.max_speed)
+            dq, dist = self._ik(env, pos, rot, phase.speed or self.max_speed, phase.kp or self.kp)
             action[:7] = self._arm_action(env, dq)
         self._t += 1
         stalled = bool(phase.stall and self._t > self.stall_after and self._last_dist - dist < phase.stall)
@@ -526,39 +641,58 @@ class KitchenScriptedExpert:
         return a * (CART_VEL_CAP / float(getattr(env, "action_scale", CART_VEL_CAP)))
 
 
-VARIANT_RANGES: dict[str, dict[str, tuple[float, float]]] = {
-    "knob1_on": {"knob_preturn": (-0.6, -0.2), "turn_lead": (1.0, 1.7), "kr": (7.0, 12.0),
-                 "rot_weight_far": (0.2, 0.6), "knob_onto_tol": (0.008, 0.016), "knob_front_tol": (0.025, 0.06),
-                 "stall": (0.002, 0.006)},
-    "micro_open": {"door_pitch": (-0.65, -0.35), "door_yaw": (0.0, 0.5), "pull_speed": (0.8, 1.3),
-                   "door_lead": (-0.45, -0.24), "turn_frac": (0.0, 0.6), "front": (0.08, 0.11),
-                   "grasp_depth": (0.026, 0.032), "front_tol": (0.055, 0.075), "onto_tol": (0.02, 0.032)},
-    "ldoor_open": {"front_tol": (0.06, 0.11), "onto_tol": (0.022, 0.037), "front": (0.068, 0.09),
-                   "release": (-0.45, -0.27), "waypoint_tol": (0.06, 0.08), "push_lead": (-0.58, -0.38),
-                   "push_speed": (1.5, 2.3), "beside_y": (0.085, 0.13), "in_x": (0.41, 0.44),
-                   "deep_x": (0.31, 0.34), "push_yaw": (0.34, 0.63)},
+VARIANT_RANGES: dict[str, dict[str, dict[str, tuple[float, float]]]] = {
+    "knob1_on": {"turn": {"knob_preturn": (-0.6, -0.2), "turn_lead": (1.0, 1.7), "kr": (7.0, 12.0),
+                          "rot_weight_far": (0.2, 0.6), "knob_onto_tol": (0.008, 0.016),
+                          "knob_front_tol": (0.025, 0.06), "stall": (0.002, 0.006)}},
+    "micro_open": {
+        "grasp": {"door_pitch": (-0.65, -0.35), "door_yaw": (0.0, 0.5), "pull_speed": (0.8, 1.3),
+                  "door_lead": (-0.45, -0.24), "turn_frac": (0.0, 0.6), "front": (0.08, 0.11),
+                  "grasp_depth": (0.026, 0.032), "front_tol": (0.055, 0.075), "onto_tol": (0.02, 0.032)}},
+    "ldoor_open": {
+        "grasp": {"front_tol": (0.06, 0.11), "onto_tol": (0.022, 0.037), "front": (0.068, 0.09),
+                  "release": (-0.45, -0.27), "waypoint_tol": (0.06, 0.08), "push_lead": (-0.58, -0.38),
+                  "push_speed": (1.5, 2.3), "beside_y": (0.085, 0.13), "in_x": (0.41, 0.44),
+                  "deep_x": (0.31, 0.34), "push_yaw": (0.34, 0.63)}},
 }
-"""Ranges from which :class:`KitchenPlanningExpert` draws its script variants (the ranges the
-scripts' random searches covered around their defaults; keys of ``ldoor_open`` are entries of
-:attr:`KitchenScriptedExpert.ldoor`, the others attributes of the expert)."""
+"""Ranges (task -> script -> parameter) from which :class:`KitchenPlanningExpert` draws the variants of
+the scripts other than ``hook`` (whose variants are :data:`HOOK_VARIANTS`): the ranges the scripts'
+random searches covered around their defaults. Keys are entries of :attr:`KitchenScriptedExpert.ldoor`
+for the left door's grasp script, attributes of the expert otherwise."""
 
-N_VARIANTS = {"knob1_on": 20, "micro_open": 40, "ldoor_open": 10, "light_on": 1, "sdoor_open": 1}
-"""Script variants :class:`KitchenPlanningExpert` may simulate per episode (the defaults first)."""
+N_VARIANTS: dict[str, dict[str, int]] = {
+    "knob1_on": {"turn": 20}, "light_on": {"sweep": 1}, "sdoor_open": {"slide": 1},
+    "micro_open": {"hook": 1 + len(HOOK_VARIANTS["micro_open"]), "grasp": 40},
+    "ldoor_open": {"hook": 1 + len(HOOK_VARIANTS["ldoor_open"]), "grasp": 10},
+}
+"""Variants of each script that :class:`KitchenPlanningExpert` may simulate per episode (in this order;
+each script's defaults first)."""
 VARIANT_SEED = 0
-"""Seed of the generator that draws the variants (the same list for every episode and run)."""
+"""Seed of the generator that draws each script's variants (the same list for every episode and run)."""
 
 
-def script_variants(task: str, n: int | None = None, seed: int = VARIANT_SEED) -> list[dict[str, float]]:
-    """The defaults (``{}``) followed by ``n - 1`` parameter sets drawn uniformly from
-    :data:`VARIANT_RANGES` with ``seed``; ``n`` defaults to :data:`N_VARIANTS`."""
-    n = N_VARIANTS[task] if n is None else int(n)
-    if n < 1:
+def script_variants(task: str, n: int | None = None, seed: int = VARIANT_SEED) -> list[dict[str, Any]]:
+    """Each of the task's scripts in turn (:data:`N_VARIANTS`): its defaults (``{"script": name}``),
+    then its :data:`HOOK_VARIANTS` (``hook``) or parameter sets drawn uniformly from its
+    :data:`VARIANT_RANGES` by a generator seeded with ``seed``; the first ``n`` of that list
+    (``None``: all)."""
+    if task not in N_VARIANTS:
+        raise UnknownNameError("franka_kitchen expert task", task, tuple(N_VARIANTS))
+    if n is not None and int(n) < 1:
         raise EvalkitError(f"franka_kitchen planning expert: need at least 1 variant, got {n}")
-    ranges = VARIANT_RANGES.get(task, {})
-    if n > 1 and not ranges:
-        raise EvalkitError(f"franka_kitchen planning expert: {task} has no variant ranges")
-    rng = np.random.default_rng(seed)
-    return [{}] + [{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()} for _ in range(n - 1)]
+    variants: list[dict[str, Any]] = []
+    for script, count in N_VARIANTS[task].items():
+        if script == "hook":
+            variants += [{"script": script, **kw} for kw in [{}, *HOOK_VARIANTS[task]][:count]]
+            continue
+        ranges = VARIANT_RANGES.get(task, {}).get(script, {})
+        if count > 1 and not ranges:
+            raise EvalkitError(f"franka_kitchen planning expert: {task}'s {script} script has no variant ranges")
+        rng = np.random.default_rng(seed)
+        variants.append({"script": script})
+        variants += [{"script": script, **{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()}}
+                     for _ in range(count - 1)]
+    return variants if n is None else variants[:int(n)]
 
 
 class KitchenPlanningExpert:
@@ -578,9 +712,9 @@ class KitchenPlanningExpert:
         n_variants: Variants to try at most; ``None``: :data:`N_VARIANTS` for the task.
     """
 
-    name: str = "kitchen-dls-v4-plan2"
-    """plan2: the knob variants' approach tolerances take effect (plan1 drew them into attributes the
-    knob script did not read)."""
+    name: str = "kitchen-dls-v5-plan1"
+    """v5: the doors' hook scripts, tried before v4's grasp scripts (plan2 of v4: the knob variants'
+    approach tolerances take effect)."""
 
     def __init__(self, task: str, n_variants: int | None = None):
         from evalkit.envs.franka_kitchen import HORIZON, SOLVED_STEPS_TO_SUCCEED
@@ -595,9 +729,12 @@ class KitchenPlanningExpert:
         """Solved steps of the chosen variant's simulated episode."""
 
     def _make(self, index: int) -> KitchenScriptedExpert:
-        ex = KitchenScriptedExpert(self.task)
-        for key, value in self.variants[index].items():
-            if self.task == "ldoor_open":
+        params = dict(self.variants[index])
+        ex = KitchenScriptedExpert(self.task, script=params.pop("script"))
+        for key, value in params.items():
+            if ex.script == "hook":
+                ex.hook[key] = value
+            elif self.task == "ldoor_open":
                 ex.ldoor[key] = value
             else:
                 setattr(ex, key, value)
