@@ -501,3 +501,7 @@ def test_script_variants_are_fixed_and_within_their_ranges() -> None:
         script_variants("light_on", 0)
     with pytest.raises(UnknownNameError):
         script_variants("kettle_lift")
+    from evalkit.policies.experts.franka_kitchen import KitchenScriptedExpert
+
+    with pytest.raises(UnknownNameError, match="script"):
+        KitchenScriptedExpert("knob1_on", script="hook")

@@ -27,7 +27,7 @@ opening along world x; every target is read off the current state):
   handles are vertical bars on stand-offs 11-13 cm in front of their doors. The closed fingertips go
   (joint-space move) to one side of the bar, slide in behind it and push it towards the robot along
   the door's arc about its hinge, the target kept ahead of the door's angle; no grasp. The left
-  door's bar leaves the arm's reach near -0.9 rad in about half the resets, so at -0.44 rad the
+  door's bar leaves the arm's reach near -0.9 rad in about half the resets, so at ~-0.42 rad the
   hand slides out past the door's free edge, reaches round it and pushes the door open from the
   inside, the target kept ahead of the door's angle.
 * the same two, script ``grasp`` (kitchen-dls-v4's, tried when the hook fails): ``micro_open``: open,
@@ -39,8 +39,8 @@ opening along world x; every target is read off the current state):
   open from the inside (:meth:`_ldoor_script`).
 
 The suite's expert is :class:`KitchenPlanningExpert`: at each reset it simulates the task's scripts
-with a fixed list of parameter variants (:func:`script_variants`: each script's defaults, then draws
-from :data:`VARIANT_RANGES`) from the episode's start state and runs the first that succeeds. The
+with a fixed list of parameter variants (:func:`script_variants`: each script's defaults, then
+:data:`HOOK_VARIANTS` or draws from :data:`VARIANT_RANGES`) from the episode's start state and runs the first that succeeds. The
 scripts fail on some resets (desk shift, arm pose) and not others, and a variant tuned
 differently often solves a reset the defaults fail: knob1_on rises from 87% to 96% (README).
 
@@ -423,7 +423,7 @@ class KitchenScriptedExpert:
         fingertips go (joint-space move) to one side of the bar, slide in behind it and push it
         towards the robot, the target kept ``lead`` ahead of the door's angle about its hinge. No grasp
         is needed (the grasp script loses handles that the fingers reach only at the edge of the arm's
-        reach) and the push starts ~8 steps earlier. The left door's bar leaves the arm's reach near
+        reach) and no steps go to closing the fingers. The left door's bar leaves the arm's reach near
         -0.9 rad in about half the resets (README), so at ``release`` the hand slides out along the
         gap past the door's free edge, reaches round it and pushes the door open from the inside.
         Parameters: :data:`HOOK_DEFAULTS` (:attr:`hook`); targets in the door's frame follow the door
