@@ -430,7 +430,7 @@ class KitchenScriptedExpert:
         and the desk shift.
         """
         h = self.hook
-        joint, site = HOOK_DOORS[self.task]
+        joint = HOOK_DOORS[self.task][0]
 
         def at(x: float, y: float, ahead: float = 0.0, dz: float | None = None, yaw: float | None = None):
             def target(env: Any) -> tuple[np.ndarray, np.ndarray]:
