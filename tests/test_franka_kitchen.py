@@ -426,6 +426,14 @@ def test_hook_script_pushes_the_handle_bar_from_behind(task: str, seed: int) -> 
     jid = m.joint(joint).id
     qadr, body = m.jnt_qposadr[jid], m.jnt_bodyid[jid]
     bar_y = -float(m.site(site).pos[1])  # the bar's axis, in front of the door (door frame: -y)
+
+    def tip_in_front() -> float:
+        """How far the fingertips are in front of the door (its frame's -y), now."""
+        d = env.data
+        ee = d.site("end_effector")
+        tip = ee.xpos + TIP * ee.xmat.reshape(3, 3)[:, 2]
+        return -float((d.xmat[body].reshape(3, 3).T @ (tip - d.xpos[body]))[1])
+
     env.reset(seed)
     expert.reset(env)
     steps, behind_when_moving = [], None
@@ -433,16 +441,12 @@ def test_hook_script_pushes_the_handle_bar_from_behind(task: str, seed: int) -> 
         action = expert.act(env)
         assert np.all(action[7:] == -1.0)  # closed throughout
         steps.append(env.step(action))
-        d = env.data
-        if behind_when_moving is None and d.qpos[qadr] < -0.02:
-            frame = d.xmat[body].reshape(3, 3)
-            ee = d.site("end_effector")
-            tip = ee.xpos + TIP * ee.xmat.reshape(3, 3)[:, 2]
-            behind_when_moving = -float((frame.T @ (tip - d.xpos[body]))[1])
+        if behind_when_moving is None and env.data.qpos[qadr] < -0.02:
+            behind_when_moving = tip_in_front()
     assert behind_when_moving is not None and 0.03 < behind_when_moving < bar_y
     assert SUITE.episode_metrics(steps)["success"] == 1.0
     if "release" in expert.hook:
-        inside = -float((env.data.xmat[body].reshape(3, 3).T @ (tip - env.data.xpos[body]))[1])
+        inside = tip_in_front()
         assert expert._phase == len(expert._phases) - 1 and inside < 0.0  # pushing from behind the door
 
 

@@ -40,8 +40,8 @@ opening along world x; every target is read off the current state):
 
 The suite's expert is :class:`KitchenPlanningExpert`: at each reset it simulates the task's scripts
 with a fixed list of parameter variants (:func:`script_variants`: each script's defaults, then
-:data:`HOOK_VARIANTS` or draws from :data:`VARIANT_RANGES`) from the episode's start state and runs the first that succeeds. The
-scripts fail on some resets (desk shift, arm pose) and not others, and a variant tuned
+:data:`HOOK_VARIANTS` or draws from :data:`VARIANT_RANGES`) from the episode's start state and runs
+the first that succeeds. The scripts fail on some resets (desk shift, arm pose) and not others, and a variant tuned
 differently often solves a reset the defaults fail: knob1_on rises from 87% to 96% (README).
 
 The success rates these reach are in the README (below the issue's 90% bar on ldoor_open, for
@@ -286,6 +286,19 @@ class KitchenScriptedExpert:
         self._scratch: Any = None
         self._q_goal: np.ndarray | None = None
         self._last_dist = np.inf
+
+    def set_params(self, params: dict[str, float]) -> None:
+        """Set script parameters (a :func:`script_variants` entry less its ``script``) and rebuild
+        the phases: entries of :attr:`hook` for the hook scripts, of :attr:`ldoor` for the left
+        door's grasp script, attributes of the expert otherwise."""
+        for key, value in params.items():
+            if self.script == "hook":
+                self.hook[key] = value
+            elif self.task == "ldoor_open":
+                self.ldoor[key] = value
+            else:
+                setattr(self, key, value)
+        self._phases = self._script()
 
     # --- scripts -------------------------------------------------------------------------
     @staticmethod
@@ -731,14 +744,7 @@ class KitchenPlanningExpert:
     def _make(self, index: int) -> KitchenScriptedExpert:
         params = dict(self.variants[index])
         ex = KitchenScriptedExpert(self.task, script=params.pop("script"))
-        for key, value in params.items():
-            if ex.script == "hook":
-                ex.hook[key] = value
-            elif self.task == "ldoor_open":
-                ex.ldoor[key] = value
-            else:
-                setattr(ex, key, value)
-        ex._phases = ex._script()
+        ex.set_params(params)
         return ex
 
     def reset(self, env: "TaskEnv") -> None:
