@@ -476,11 +476,55 @@ def test_planning_expert_repeats_the_variant_it_simulated() -> None:
     assert metrics["success"] == 1.0 and metrics["solved_steps"] == expert.planned_solved_steps
 
 
+@needs_kitchen
+@pytest.mark.sim
+def test_planning_expert_refines_the_closest_variant() -> None:
+    """Seed 7106 (left door): every listed variant fails, the closest comes near the goal, and a
+    perturbed copy of it succeeds; the plan is within the refinement ranges, the same on a second
+    planning of the same start state, and the episode repeats it. Seed 7016 (the fingers cannot get
+    behind the bar): no variant comes near the goal, so nothing is refined."""
+    from evalkit.policies.experts.franka_kitchen import (N_VARIANTS, KitchenPlanningExpert, refine_ranges)
+
+    env = SUITE.make_env("ldoor_open", render=None)
+    env.reset(7106)
+    start = env.get_state()
+    listed = KitchenPlanningExpert("ldoor_open", n_refine=0)
+    listed.reset(env)
+    assert listed.refined is None and listed.planned_solved_steps <= 5
+    expert = KitchenPlanningExpert("ldoor_open")
+    expert.reset(env)
+    np.testing.assert_array_equal(env.get_state(), start)
+    assert expert.refined is not None and expert.chosen == listed.chosen and expert.planned_solved_steps > 5
+    ranges = refine_ranges("ldoor_open", expert.plan["script"])
+    changed = {k for k, v in expert.plan.items() if expert.variants[expert.chosen].get(k) != v}
+    assert changed and changed <= set(ranges)
+    assert all(ranges[k][0] <= expert.plan[k] <= ranges[k][1] for k in changed)
+    plan = dict(expert.plan)
+    expert.reset(env)
+    assert expert.plan == plan
+    metrics = SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(50)])
+    assert metrics["success"] == 1.0 and metrics["solved_steps"] == expert.planned_solved_steps
+
+    env.reset(7016)
+    steps = 0
+    step = env.step
+
+    def counting_step(action: np.ndarray):
+        nonlocal steps
+        steps += 1
+        return step(action)
+
+    env.step = counting_step  # type: ignore[method-assign]
+    expert.reset(env)
+    assert expert.refined is None and expert.planned_solved_steps == 0
+    assert steps == 50 * sum(N_VARIANTS["ldoor_open"].values())  # the listed variants only
+
+
 def test_script_variants_are_fixed_and_within_their_ranges() -> None:
     """Each script's defaults first, then its HOOK_VARIANTS (hook) or draws from its VARIANT_RANGES, the
     same list on every call."""
-    from evalkit.policies.experts.franka_kitchen import (HOOK_DEFAULTS, HOOK_VARIANTS, N_VARIANTS, SCRIPTS,
-                                                         VARIANT_RANGES, script_variants)
+    from evalkit.policies.experts.franka_kitchen import (HOOK_DEFAULTS, HOOK_RANGES, HOOK_VARIANTS, N_VARIANTS,
+                                                         SCRIPTS, VARIANT_RANGES, script_variants)
 
     for task, counts in N_VARIANTS.items():
         assert set(counts) <= set(SCRIPTS[task])
@@ -500,6 +544,9 @@ def test_script_variants_are_fixed_and_within_their_ranges() -> None:
                 assert kw.pop("script") == script and set(kw) == set(ranges)
                 assert all(ranges[k][0] <= v <= ranges[k][1] for k, v in kw.items())
             i += count
+    for task, ranges in HOOK_RANGES.items():  # the hook searches' ranges hold what they found
+        for kw in [HOOK_DEFAULTS[task], *HOOK_VARIANTS[task]]:
+            assert all(ranges[k][0] <= v <= ranges[k][1] for k, v in kw.items() if k in ranges)
     assert script_variants("light_on") == [{"script": "sweep"}]
     with pytest.raises(EvalkitError, match="at least 1"):
         script_variants("light_on", 0)

@@ -196,6 +196,20 @@ HOOK_VARIANTS: dict[str, list[dict[str, float]]] = {
 """Overrides of :data:`HOOK_DEFAULTS` that :class:`KitchenPlanningExpert` tries after the defaults, in
 this order: each from a random search over the reset seeds that the ones before it fail (README)."""
 
+HOOK_RANGES: dict[str, dict[str, tuple[float, float]]] = {
+    "ldoor_open": dict(yaw=(0.0, 0.6), pitch=(-0.1, 0.4), dz=(-0.17, -0.10), x0=(0.36, 0.44), y=(0.06, 0.095),
+                       x1=(0.30, 0.335), lead=(-0.5, -0.2), speed=(1.0, 2.0), ftol=(0.02, 0.07), tol1=(0.01, 0.03),
+                       s1=(2, 6), release=(-0.75, -0.4), beside_x=(0.42, 0.5), beside_y=(0.0, 0.13),
+                       in_x=(0.40, 0.45), in_y=(0.03, 0.08), deep_x=(0.30, 0.36), push_lead=(-0.6, -0.3),
+                       push_speed=(1.5, 2.5), push_yaw=(0.2, 0.7), push_dz=(-0.15, 0.0), w=(2, 4),
+                       wtol=(0.04, 0.09), kp=(8, 16)),
+    "micro_open": dict(yaw=(-0.3, 0.5), pitch=(-0.8, -0.1), follow=(0.0, 1.0), dz=(-0.1, 0.1), x0=(0.38, 0.58),
+                       y=(0.06, 0.08), yf=(0.06, 0.16), x1=(0.45, 0.50), lead=(-0.6, -0.2), speed=(1.0, 2.2),
+                       ftol=(0.02, 0.08), tol1=(0.01, 0.03), s1=(2, 8), fsteps=(18, 28), kp=(8, 16)),
+}
+"""The ranges the hook scripts' random searches drew from (their integer entries as whole numbers);
+:class:`KitchenPlanningExpert`'s refinement perturbs a hook variant within them."""
+
 
 class KitchenScriptedExpert:
     """The scripted DLS controller for one kitchen task.
@@ -299,6 +313,14 @@ class KitchenScriptedExpert:
             else:
                 setattr(self, key, value)
         self._phases = self._script()
+
+    def get_param(self, key: str) -> Any:
+        """The current value of a script parameter, read where :meth:`set_params` writes it."""
+        if self.script == "hook":
+            return self.hook[key]
+        if self.task == "ldoor_open":
+            return self.ldoor[key]
+        return getattr(self, key)
 
     # --- scripts -------------------------------------------------------------------------
     @staticmethod
@@ -683,6 +705,25 @@ each script's defaults first)."""
 VARIANT_SEED = 0
 """Seed of the generator that draws each script's variants (the same list for every episode and run)."""
 
+N_REFINE: dict[str, int] = {"knob1_on": 0, "light_on": 0, "sdoor_open": 0, "micro_open": 0, "ldoor_open": 30}
+"""Perturbed copies of the closest variant that :class:`KitchenPlanningExpert` may simulate per episode
+once every variant of :data:`N_VARIANTS` has failed (0: none; the tasks at or above the 90% bar are
+left as they were)."""
+REFINE_WIDTH = 0.08
+"""Standard deviation of a refinement's perturbation of each parameter, as a fraction of its range."""
+REFINE_GATE = 2.0
+"""Refine only when the closest variant brought the task's goal joint within this many times the
+solved tolerance (0.15 x its range) of its goal: the resets whose variants never come near the goal
+(for ldoor_open, those where the fingers cannot get behind the handle, README) are not refined."""
+
+
+def refine_ranges(task: str, script: str) -> dict[str, tuple[float, float]]:
+    """The ranges within which a refinement perturbs ``script``'s parameters: :data:`HOOK_RANGES` for
+    the hook scripts, :data:`VARIANT_RANGES` otherwise."""
+    if script == "hook":
+        return HOOK_RANGES.get(task, {})
+    return VARIANT_RANGES.get(task, {}).get(script, {})
+
 
 def script_variants(task: str, n: int | None = None, seed: int = VARIANT_SEED) -> list[dict[str, Any]]:
     """Each of the task's scripts in turn (:data:`N_VARIANTS`): its defaults (``{"script": name}``),
@@ -714,61 +755,113 @@ class KitchenPlanningExpert:
     At :meth:`reset` the expert saves the env's simulator state, runs the scripted controller
     (:class:`KitchenScriptedExpert`) with each parameter set of :func:`script_variants` for the
     whole episode on the env itself, restoring the saved state after each, and keeps the first
-    variant whose episode succeeds (solved on more than 5 steps), else the one solved on the most
-    steps. :meth:`act` then runs that variant's controller, which repeats the simulated episode
-    exactly (the env's transition depends on the restored MuJoCo state only). The scripts'
-    failures depend on the reset (desk shift, arm pose) more than on chance, so a variant tuned
-    differently often solves a reset the defaults fail.
+    variant whose episode succeeds (solved on more than 5 steps). If none does, it refines: up to
+    :data:`N_REFINE` times it perturbs the parameters of the variant that came closest (most solved
+    steps, then the smallest error of the task's goal joint; later the closest perturbed copy so far)
+    within :func:`refine_ranges` (each by a normal step of :data:`REFINE_WIDTH` x its range;
+    whole-number parameters are kept) and simulates that, until one succeeds; only when the closest
+    variant came within :data:`REFINE_GATE` x the solved tolerance of the goal. Otherwise it keeps
+    the closest variant. :meth:`act` then runs the chosen
+    parameters' controller, which repeats the simulated episode exactly (the env's transition
+    depends on the restored MuJoCo state only). The scripts' failures depend on the reset (desk
+    shift, arm pose) more than on chance, so a variant tuned differently often solves a reset the
+    defaults fail. The refinement's generator is seeded with :data:`VARIANT_SEED` at every reset,
+    so the same start state always gets the same plan.
 
     Args:
         task: One of the suite's tasks.
         n_variants: Variants to try at most; ``None``: :data:`N_VARIANTS` for the task.
+        n_refine: Refinements to try at most; ``None``: :data:`N_REFINE` for the task.
     """
 
-    name: str = "kitchen-dls-v5-plan1"
+    name: str = "kitchen-dls-v5-plan2"
     """v5: the doors' hook scripts, tried before v4's grasp scripts (plan2 of v4: the knob variants'
-    approach tolerances take effect)."""
+    approach tolerances take effect); plan2 of v5: the refinement of the closest variant."""
 
-    def __init__(self, task: str, n_variants: int | None = None):
+    def __init__(self, task: str, n_variants: int | None = None, n_refine: int | None = None):
         from evalkit.envs.franka_kitchen import HORIZON, SOLVED_STEPS_TO_SUCCEED
 
         self.task = task
         self.variants = script_variants(task, n_variants)
+        self.n_refine = N_REFINE.get(task, 0) if n_refine is None else int(n_refine)
         self._horizon, self._need = HORIZON, SOLVED_STEPS_TO_SUCCEED
-        self._expert = self._make(0)
+        self.plan: dict[str, Any] = dict(self.variants[0])
+        """The parameters the current episode runs (``script`` and its overrides)."""
+        self._expert = self._make(self.plan)
         self.chosen: int = 0
-        """Index (in :attr:`variants`) of the variant the current episode runs."""
+        """Index (in :attr:`variants`) of the variant the current episode runs, or of the variant
+        that its refinement perturbed."""
+        self.refined: int | None = None
+        """Which refinement (0-based) the current episode runs; ``None``: a variant as listed."""
         self.planned_solved_steps: int = 0
-        """Solved steps of the chosen variant's simulated episode."""
+        """Solved steps of the chosen parameters' simulated episode."""
 
-    def _make(self, index: int) -> KitchenScriptedExpert:
-        params = dict(self.variants[index])
+    def _make(self, plan: dict[str, Any]) -> KitchenScriptedExpert:
+        params = dict(plan)
         ex = KitchenScriptedExpert(self.task, script=params.pop("script"))
         ex.set_params(params)
         return ex
 
-    def reset(self, env: "TaskEnv") -> None:
-        """Simulate the variants from ``env``'s current (start) state and pick one."""
-        start = env.get_state()
-        best = (-1, 0)
+    def _simulate(self, env: "TaskEnv", start: np.ndarray, plan: dict[str, Any]) -> tuple[int, float]:
+        """Solved steps and the smallest goal-joint error (in solved tolerances) of ``plan``'s
+        episode from ``start``; the env is put back to ``start``."""
+        ex = self._make(plan)
+        ex.reset(env)
+        solved, closest = 0, np.inf
         try:
-            for index in range(len(self.variants)):
-                ex = self._make(index)
-                ex.reset(env)
-                solved = 0
-                for _ in range(self._horizon):
-                    solved += bool(env.step(ex.act(env)).success)
-                env.set_state(start)
-                if solved > best[0]:
-                    best = (solved, index)
-                if solved > self._need:
-                    break
+            for _ in range(self._horizon):
+                result = env.step(ex.act(env))
+                solved += bool(result.success)
+                closest = min(closest, float(result.info["goal_error"]))
         finally:
             env.set_state(start)
-        self.planned_solved_steps, self.chosen = best
-        self._expert = self._make(self.chosen)
+        return solved, closest / self._tolerance(env)
+
+    @staticmethod
+    def _tolerance(env: "TaskEnv") -> float:
+        from evalkit.envs.franka_kitchen import GOAL_JOINTS, SOLVED_TOLERANCE
+
+        return SOLVED_TOLERANCE * float(env.goal_ranges[list(GOAL_JOINTS).index(env.goal_joint)])
+
+    def _perturbed(self, plan: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
+        base = self._make(plan)
+        out = dict(plan)
+        for key, (lo, hi) in refine_ranges(self.task, plan["script"]).items():
+            value = base.get_param(key)
+            if isinstance(value, (int, np.integer)):
+                continue
+            out[key] = float(np.clip(value + rng.normal(0.0, REFINE_WIDTH * (hi - lo)), lo, hi))
+        return out
+
+    def reset(self, env: "TaskEnv") -> None:
+        """Simulate the variants (and refinements) from ``env``'s current (start) state and pick one."""
+        start = env.get_state()
+        best: tuple[tuple[int, float], int] | None = None
+        self.refined = None
+        for index, plan in enumerate(self.variants):
+            solved, closest = self._simulate(env, start, plan)
+            if best is None or (solved, -closest) > (best[0][0], -best[0][1]):
+                best = ((solved, closest), index)
+            if solved > self._need:
+                break
+        assert best is not None
+        (solved, closest), self.chosen = best
+        self.plan = dict(self.variants[self.chosen])
+        if solved <= self._need and self.n_refine > 0 and closest < REFINE_GATE:
+            rng = np.random.default_rng(VARIANT_SEED)
+            centre, score = self.plan, (solved, -closest)
+            for k in range(self.n_refine):
+                plan = self._perturbed(centre, rng)
+                trial, near = self._simulate(env, start, plan)
+                if trial > self._need:
+                    self.plan, self.refined, solved = plan, k, trial
+                    break
+                if (trial, -near) > score:
+                    centre, score = plan, (trial, -near)
+        self.planned_solved_steps = solved
+        self._expert = self._make(self.plan)
         self._expert.reset(env)
 
     def act(self, env: "TaskEnv") -> np.ndarray:
-        """The chosen variant's action, ``float32 [9]``."""
+        """The chosen parameters' action, ``float32 [9]``."""
         return self._expert.act(env)
