@@ -41,8 +41,10 @@ opening along world x; every target is read off the current state):
 The suite's expert is :class:`KitchenPlanningExpert`: at each reset it simulates the task's scripts
 with a fixed list of parameter variants (:func:`script_variants`: each script's defaults, then
 :data:`HOOK_VARIANTS` or draws from :data:`VARIANT_RANGES`) from the episode's start state and runs
-the first that succeeds. The scripts fail on some resets (desk shift, arm pose) and not others, and a variant tuned
-differently often solves a reset the defaults fail: knob1_on rises from 87% to 96% (README).
+the first that succeeds; for ldoor_open, when all fail but one came near the goal, it also tries
+perturbed copies of that one (:data:`N_REFINE`). The scripts fail on some resets (desk shift, arm
+pose) and not others, and a variant tuned differently often solves a reset the defaults fail:
+knob1_on rises from 87% to 96% (README).
 
 The success rates these reach are in the README (below the issue's 90% bar on ldoor_open, for
 reasons measured there: arm reach and the arm's joint speeds within 50 steps).
