@@ -838,17 +838,14 @@ class KitchenPlanningExpert:
     def reset(self, env: "TaskEnv") -> None:
         """Simulate the variants (and refinements) from ``env``'s current (start) state and pick one."""
         start = env.get_state()
-        best: tuple[tuple[int, float], int] | None = None
         self.refined = None
-        for index, plan in enumerate(self.variants):
-            solved, closest = self._simulate(env, start, plan)
-            if best is None or (solved, -closest) > (best[0][0], -best[0][1]):
-                best = ((solved, closest), index)
-            if solved > self._need:
+        scores: list[tuple[int, float]] = []  # (solved steps, closest) of each variant simulated
+        for plan in self.variants:
+            scores.append(self._simulate(env, start, plan))
+            if scores[-1][0] > self._need:
                 break
-        assert best is not None
-        (solved, closest), self.chosen = best
-        self.plan = dict(self.variants[self.chosen])
+        self.chosen = max(range(len(scores)), key=lambda i: (scores[i][0], -scores[i][1]))  # the first best
+        (solved, closest), self.plan = scores[self.chosen], dict(self.variants[self.chosen])
         if solved <= self._need and self.n_refine > 0 and closest < REFINE_GATE:
             rng = np.random.default_rng(VARIANT_SEED)
             centre, score = self.plan, (solved, -closest)
