@@ -307,22 +307,25 @@ class KitchenScriptedExpert:
         """Set script parameters (a :func:`script_variants` entry less its ``script``) and rebuild
         the phases: entries of :attr:`hook` for the hook scripts, of :attr:`ldoor` for the left
         door's grasp script, attributes of the expert otherwise."""
+        store = self._param_store()
         for key, value in params.items():
-            if self.script == "hook":
-                self.hook[key] = value
-            elif self.task == "ldoor_open":
-                self.ldoor[key] = value
-            else:
+            if store is None:
                 setattr(self, key, value)
+            else:
+                store[key] = value
         self._phases = self._script()
 
     def get_param(self, key: str) -> Any:
         """The current value of a script parameter, read where :meth:`set_params` writes it."""
+        store = self._param_store()
+        return getattr(self, key) if store is None else store[key]
+
+    def _param_store(self) -> dict[str, Any] | None:
+        """The dict that holds this script's parameters (:attr:`hook`, :attr:`ldoor`); ``None``:
+        the expert's attributes."""
         if self.script == "hook":
-            return self.hook[key]
-        if self.task == "ldoor_open":
-            return self.ldoor[key]
-        return getattr(self, key)
+            return self.hook
+        return self.ldoor if self.task == "ldoor_open" else None
 
     # --- scripts -------------------------------------------------------------------------
     @staticmethod
@@ -825,11 +828,13 @@ class KitchenPlanningExpert:
 
         return SOLVED_TOLERANCE * float(env.goal_ranges[list(GOAL_JOINTS).index(env.goal_joint)])
 
-    def _perturbed(self, plan: dict[str, Any], rng: np.random.Generator) -> dict[str, Any]:
-        base = self._make(plan)
+    def _perturbed(self, plan: dict[str, Any], defaults: KitchenScriptedExpert,
+                   rng: np.random.Generator) -> dict[str, Any]:
+        """``plan`` with each parameter of its script's refinement ranges perturbed (``defaults``:
+        an expert of that script with its default parameters, for those ``plan`` leaves out)."""
         out = dict(plan)
         for key, (lo, hi) in refine_ranges(self.task, plan["script"]).items():
-            value = base.get_param(key)
+            value = plan[key] if key in plan else defaults.get_param(key)
             if isinstance(value, (int, np.integer)):
                 continue
             out[key] = float(np.clip(value + rng.normal(0.0, REFINE_WIDTH * (hi - lo)), lo, hi))
@@ -849,8 +854,9 @@ class KitchenPlanningExpert:
         if solved <= self._need and self.n_refine > 0 and closest < REFINE_GATE:
             rng = np.random.default_rng(VARIANT_SEED)
             centre, score = self.plan, (solved, -closest)
+            defaults = KitchenScriptedExpert(self.task, script=self.plan["script"])
             for k in range(self.n_refine):
-                plan = self._perturbed(centre, rng)
+                plan = self._perturbed(centre, defaults, rng)
                 trial, near = self._simulate(env, start, plan)
                 if trial > self._need:
                     self.plan, self.refined, solved = plan, k, trial
