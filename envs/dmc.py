@@ -214,7 +214,8 @@ class DMCSuite(Suite):
         Names the simulator versions (CortexBench ran dm_control on an older MuJoCo through
         its dmc2gym fork) and the action repeat and episode length. The render settings
         (evalkit's renderer instead of ``physics.render``) and the resolution are named by
-        the run's benchmark id; the expert demos (not URLB's DDPG) by the demo file.
+        the run's benchmark id, and so is the expert that made the demos (not URLB's DDPG):
+        ``|demos=<expert name>``.
         """
         v = self.versions()
         return f"dmc-dmcontrol{v['dm-control']}-mujoco{v['mujoco']}-repeat{ACTION_REPEAT}-len{HORIZON}"

@@ -6,6 +6,7 @@ what ``python -m evalkit run`` calls for every task; it is also the Python entry
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import dataclass, field
@@ -33,6 +34,9 @@ log = logging.getLogger(__name__)
 def benchmark_id(suite: Suite, camera: str, render: RenderSettings, protocol: ProtocolConfig,
                  reference: ProtocolConfig | None, precision: str) -> str:
     """The id under which numbers are comparable: simulator + assets, camera, render, protocol.
+
+    :attr:`CellSpec.bench_id` adds who made the demos (``|demos=<expert name>`` or
+    ``|demos=external``).
 
     Every difference from the suite's ``paper`` protocol is named, e.g.
     ``metaworld3.1.1-mujoco3.3.0|cam=top_cap2|render=224x224-nosh-norefl-ms0|protocol=quick(demos=5,...)``.
@@ -74,11 +78,21 @@ class CellSpec:
     video: dict[str, Any] = field(default_factory=dict)  # enabled, episodes, fps (evalkit.video)
     demos_path: Path | None = None  # demos recorded elsewhere (suite.load_external_demos); None: the expert's
 
+    @functools.cached_property
+    def demo_source(self) -> str:
+        """Who made the demonstrations: the suite's expert for the task, by name, or ``external``.
+
+        An expert's name changes with its behaviour (its demos are stored under it), so records
+        trained on another expert's demos get another benchmark id and are never reused or
+        averaged with these.
+        """
+        return "external" if self.demos_path else self.suite.make_expert(self.task).name
+
     @property
     def bench_id(self) -> str:
         bid = benchmark_id(self.suite, self.camera, self.render, self.protocol, self.reference_protocol,
                            self.backbone.precision)
-        return bid + ("|demos=external" if self.demos_path else "")
+        return f"{bid}|demos={self.demo_source}"
 
     def cell(self) -> dict[str, Any]:
         """The record's identity: a run with the same cell reuses the record."""

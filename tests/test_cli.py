@@ -97,6 +97,8 @@ def test_quick_run_end_to_end_and_reuse(tmp_path, gl_backend):
     assert rec["final"]["success"] == rec["evaluations"][-1]["success"]
     assert rec["protocol"]["differences_from_paper"]["demos"] == 1
     assert "protocol=quick(" in rec["benchmark_id"] and "render=64x64-nosh-norefl-ms0" in rec["benchmark_id"]
+    assert rec["demos"]["expert"] == "metaworld-scripted-v3"
+    assert rec["benchmark_id"].endswith("|demos=metaworld-scripted-v3")  # who made the demos
     assert len(rec["backbone"]["weights_sha256"]) == 64
     assert rec["embedding_cache"]["computed"] == 1
     for phase in ("render", "embed", "train", "rollout"):

@@ -44,3 +44,39 @@ def test_highest_and_final():
     evals = [{"success": 0.2, "x": 1.0}, {"success": 0.6, "x": 0.0}, {"success": 0.4, "x": 0.5}]
     highest, final = summarise(evals, ["success", "x"])
     assert highest == {"success": 0.6, "x": 1.0} and final == {"success": 0.4, "x": 0.5}
+
+
+def test_benchmark_id_names_the_expert_that_made_the_demos(tmp_path, monkeypatch):
+    # A record trained on one expert's demos is never reused for (or averaged with) runs on another
+    # expert's: the expert's name is part of the benchmark id and so of the record's identity.
+    pytest.importorskip("metaworld")
+    from importlib import resources
+
+    from omegaconf import OmegaConf
+
+    from evalkit import create_backbone, make_suite
+    from evalkit.config import resolve_protocol
+    from evalkit.policies.bc import BCPolicyConfig
+    from evalkit.policies.experts.metaworld import MetaWorldScriptedExpert
+    from evalkit.render import RenderSettings
+    from evalkit.runner import CellSpec
+
+    protocol = resolve_protocol(OmegaConf.create(resources.files("evalkit.conf").joinpath("protocol/quick.yaml")
+                                                 .read_text()), None)
+    backbone = create_backbone("tiny_test", weights="random")
+
+    def spec(**kw):
+        return CellSpec(suite=make_suite("metaworld"), task="button-press-topdown", camera="top_cap2",
+                        backbone=backbone, protocol=protocol, reference_protocol=None, policy=BCPolicyConfig(),
+                        policy_name="mjrl", render=RenderSettings(), seed=0, results_dir=tmp_path, **kw)
+
+    first = spec()
+    assert first.bench_id.endswith("|demos=metaworld-scripted-v3")
+    assert first.cell()["benchmark_id"] == first.bench_id
+    monkeypatch.setattr(MetaWorldScriptedExpert, "name", "metaworld-scripted-v3-changed")
+    changed = spec()
+    assert changed.bench_id == first.bench_id.replace("|demos=metaworld-scripted-v3",
+                                                      "|demos=metaworld-scripted-v3-changed")
+    assert record_path(tmp_path, changed.cell()) != record_path(tmp_path, first.cell())
+    external = spec(demos_path=tmp_path)
+    assert external.bench_id.endswith("|demos=external") and "scripted" not in external.bench_id
