@@ -1,4 +1,4 @@
-"""The command line: ``python -m evalkit {run,demos,list} [key=value ...]``.
+"""The command line: ``python -m evalkit {run,demos,list,backbones,report,bench} [key=value ...]``.
 
 ``run`` and ``demos`` are one Hydra application (``version_base`` set, no ``os.chdir``,
 configs shipped inside the package as ``evalkit.conf``). Names are checked before Hydra
@@ -32,6 +32,8 @@ commands:
   report  tables (mean +- 95% CI over seeds) and plots from run records, beside the paper's numbers:
           [results_dir=<dir>] [backbone=a,b] [suite=..] [task=..] [protocol=..] [benchmark=..]
           [cameras=mean|pool|best|separate] [map=<backbone>:<Method>,...] [out=<dir>] (report help: all keys)
+  bench   speed figures measured side by side: render (evalkit's render settings against MuJoCo's
+          defaults) | embed (a backbone in fp32 and bf16) (bench help: all keys)
 """
 
 BACKBONE_FIELDS = ("weights", "precision", "pool", "resize", "input_size", "crop", "interpolation", "batch_size",
@@ -327,8 +329,12 @@ def main(argv: list[str] | None = None) -> int:
             from evalkit.report import main as report_main
 
             return report_main(rest)
+        if cmd == "bench":
+            from evalkit.bench import main as bench_main
+
+            return bench_main(rest)
         if cmd not in ("run", "demos"):
-            raise UnknownNameError("command", cmd, ["run", "demos", "list", "report", "backbones"])
+            raise UnknownNameError("command", cmd, ["run", "demos", "list", "report", "backbones", "bench"])
         prevalidate(rest)
         _register_configs()
         if cmd == "run":

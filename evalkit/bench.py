@@ -1,0 +1,204 @@
+"""``python -m evalkit bench {render,embed} [key=value ...]``: speed figures measured side by side.
+
+Each benchmark runs the variants it compares in one process, one after the other on the
+same input, and prints their figures and the ratio between them, so a claim such as
+"default MuJoCo scene settings are 5-20x slower on a CPU" can be checked on any machine.
+Timings are wall-clock seconds on whatever else the machine is doing: run them on an idle
+machine, and quote the machine with the figures.
+
+- ``render``: an environment of a MuJoCo suite stepped with seeded random actions and
+  rendered after every step, once with evalkit's render settings (shadows, reflections and
+  multisampling off) and once with MuJoCo's default scene settings (shadows, reflections,
+  4x multisampling; a model may ask for more, the Gymnasium-Robotics kitchen's XML for 8:
+  ``offsamples=`` sets it); frames per second of the render calls, of step + render, the ratio,
+  and whether the frames vary (all-black frames are a known trap of headless rendering).
+- ``embed``: a backbone embedding the same seeded random images in fp32 and in bf16
+  autocast (the quick protocol's precision); images per second, the ratio, and the
+  cosine similarity between the fp32 and the bf16 embeddings.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from evalkit.errors import EvalkitError, UnknownNameError
+
+USAGE = """usage: python -m evalkit bench <benchmark> [key=value ...]
+
+benchmarks:
+  render  frames/s of a MuJoCo suite's env, evalkit's render settings against MuJoCo's defaults:
+          [suite=franka_kitchen,metaworld,...] [task=<name>] [camera=<name>] [frames=20]
+          [width=224] [height=224] [offsamples=4 (of the defaults variant)] [backend=egl|osmesa] [seed=0]
+  embed   images/s of a backbone in fp32 and bf16, and their embeddings' cosine similarity:
+          [backbone=random_vit_s16] [weights=random|<path>] [images=64] [batch=32] [seed=0]
+"""
+
+RENDER_KEYS = ("suite", "task", "camera", "frames", "width", "height", "offsamples", "backend", "seed")
+EMBED_KEYS = ("backbone", "weights", "images", "batch", "seed")
+MUJOCO_DEFAULT_OFFSAMPLES = 4
+"""``mjVisual.quality.offsamples`` when a model does not set it: MuJoCo's default multisampling."""
+
+
+def _parse(args: list[str], keys: tuple[str, ...]) -> dict[str, str]:
+    opts: dict[str, str] = {}
+    for tok in args:
+        if "=" not in tok:
+            raise EvalkitError(f"bench: expected key=value, got '{tok}'")
+        key, val = tok.split("=", 1)
+        if key not in keys:
+            raise UnknownNameError("bench key", key, keys)
+        opts[key] = val
+    return opts
+
+
+def _int(opts: dict[str, str], key: str, default: int, minimum: int = 0) -> int:
+    try:
+        value = int(opts.get(key, default))
+    except ValueError:
+        raise EvalkitError(f"bench: {key} must be a whole number, got '{opts[key]}'") from None
+    if value < minimum:
+        raise EvalkitError(f"bench: {key} must be at least {minimum}, got {value}")
+    return value
+
+
+@dataclass
+class RenderFigures:
+    """One render variant's measurement."""
+
+    label: str
+    tag: str
+    render_s: float
+    step_s: float
+    frames: int
+    frame_std: float
+
+    @property
+    def render_fps(self) -> float:
+        return self.frames / self.render_s
+
+    @property
+    def total_fps(self) -> float:
+        return self.frames / (self.render_s + self.step_s)
+
+
+def _measure_render(suite: Any, task: str, camera: str, settings: Any, frames: int, seed: int,
+                    label: str) -> RenderFigures:
+    env = suite.make_env(task, render=settings)
+    try:
+        spec = suite.task_spec(task)
+        rng = np.random.default_rng(seed)
+        env.reset(seed)
+        env.render(camera)  # the first frame builds the GL context and uploads the model: not timed
+        render_s = step_s = 0.0
+        stds = []
+        for _ in range(frames):
+            action = rng.uniform(spec.action_low, spec.action_high, size=spec.action_dim).astype(np.float32)
+            t0 = time.perf_counter()
+            env.step(action)
+            t1 = time.perf_counter()
+            frame = env.render(camera)
+            t2 = time.perf_counter()
+            step_s += t1 - t0
+            render_s += t2 - t1
+            stds.append(float(np.asarray(frame, dtype=np.float32).std()))
+        return RenderFigures(label, settings.tag(), render_s, step_s, frames, float(np.mean(stds)))
+    finally:
+        env.close()
+
+
+def bench_render(opts: dict[str, str]) -> list[str]:
+    """Measure render speed per suite: evalkit's settings against MuJoCo's defaults."""
+    from evalkit.envs import get_suite_class, list_suites, make_suite
+    from evalkit.render import RenderSettings, check_gl
+
+    gl_suites = [s for s in list_suites() if get_suite_class(s).uses_gl]
+    names = opts.get("suite", "franka_kitchen,metaworld").split(",")
+    for name in names:
+        if name not in gl_suites:
+            raise UnknownNameError("MuJoCo-rendered suite", name, gl_suites)
+    if len(names) > 1 and ("task" in opts or "camera" in opts):
+        raise EvalkitError("bench render: task= and camera= need a single suite=")
+    frames = _int(opts, "frames", 20, minimum=1)
+    width, height = _int(opts, "width", 224, minimum=1), _int(opts, "height", 224, minimum=1)
+    seed = _int(opts, "seed", 0)
+    fast = RenderSettings(width=width, height=height, backend=opts.get("backend", "egl"))
+    slow = RenderSettings(width=width, height=height, shadows=True, reflections=True,
+                          offsamples=_int(opts, "offsamples", MUJOCO_DEFAULT_OFFSAMPLES), backend=fast.backend)
+    check_gl(fast)
+    lines = [f"render benchmark: {frames} frames per variant at {width}x{height}, GL backend {fast.backend}, "
+             f"random actions (seed {seed}); frames/s of the render calls and of step + render", "",
+             "| suite | task | camera | settings | render frames/s | step + render frames/s | frame std |",
+             "|---|---|---|---|---|---|---|"]
+    ratios = []
+    for name in names:
+        suite = make_suite(name)
+        suite.check_available()
+        task = suite.check_task(opts["task"]) if "task" in opts else suite.tasks[0]
+        camera = suite.check_camera(opts["camera"]) if "camera" in opts else suite.run_cameras()[0]
+        pair = [_measure_render(suite, task, camera, s, frames, seed, label)
+                for s, label in ((fast, "evalkit"), (slow, "MuJoCo defaults"))]
+        for f in pair:
+            lines.append(f"| {name} | {task} | {camera} | {f.label} ({f.tag}) | {f.render_fps:.1f} | "
+                         f"{f.total_fps:.1f} | {f.frame_std:.1f} |")
+        ratios.append((name, pair[0].render_fps / pair[1].render_fps, pair[0].total_fps / pair[1].total_fps,
+                       min(f.frame_std for f in pair)))
+    lines.append("")
+    for name, r_render, r_total, std in ratios:
+        flag = "" if std > 0 else " WARNING: constant frames (black-frame trap?)"
+        lines.append(f"{name}: evalkit's settings render {r_render:.1f}x as many frames/s as MuJoCo's defaults "
+                     f"({r_total:.1f}x with the simulation step){flag}")
+    return lines
+
+
+def bench_embed(opts: dict[str, str]) -> list[str]:
+    """Measure a backbone's speed in fp32 and bf16 on the same images, and how close the two are."""
+    import torch
+
+    from evalkit.backbones import create_backbone
+
+    name = opts.get("backbone", "random_vit_s16")
+    n, batch = _int(opts, "images", 64, minimum=1), _int(opts, "batch", 32, minimum=1)
+    seed = _int(opts, "seed", 0)
+    model = create_backbone(name, weights=opts.get("weights", "random"), batch_size=batch)
+    size = model.preprocessing.input_size
+    images = torch.from_numpy(np.random.default_rng(seed).integers(0, 256, (n, 3, size, size), dtype=np.uint8))
+    results = {}
+    for precision in ("fp32", "bf16"):
+        model.precision = precision
+        model.embed(images[:batch])  # warm-up: allocator and kernels, not timed
+        t0 = time.perf_counter()
+        out = model.embed(images)
+        results[precision] = (n / (time.perf_counter() - t0), out)
+    cos = torch.nn.functional.cosine_similarity(results["fp32"][1], results["bf16"][1], dim=1)
+    lines = [f"embed benchmark: {name} ({model.arch}, weights {model.weights.source}), {n} seeded random "
+             f"uint8 images at {size}x{size}, batch {batch}, {torch.get_num_threads()} threads", "",
+             "| precision | images/s |", "|---|---|",
+             *(f"| {p} | {results[p][0]:.1f} |" for p in ("fp32", "bf16")), "",
+             f"bf16 embeds {results['bf16'][0] / results['fp32'][0]:.2f}x as many images/s as fp32; cosine "
+             f"similarity of the embeddings: min {cos.min().item():.6f}, mean {cos.mean().item():.6f}"]
+    return lines
+
+
+def main(args: list[str]) -> int:
+    """Entry point of ``python -m evalkit bench``."""
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(USAGE)
+        return 0
+    which, rest = args[0], args[1:]
+    try:
+        if which == "render":
+            lines = bench_render(_parse(rest, RENDER_KEYS))
+        elif which == "embed":
+            lines = bench_embed(_parse(rest, EMBED_KEYS))
+        else:
+            raise UnknownNameError("benchmark", which, ("render", "embed"))
+    except EvalkitError as exc:
+        print(f"evalkit: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    print("\n".join(lines), flush=True)
+    return 0

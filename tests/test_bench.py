@@ -1,0 +1,57 @@
+"""``evalkit bench``: both variants measured in one run, their figures and the ratio printed."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import pytest
+
+from evalkit.bench import bench_embed, bench_render
+
+
+def _rows(lines: list[str]) -> list[list[str]]:
+    return [[c.strip() for c in ln.strip("|").split("|")] for ln in lines if ln.startswith("| ") and "---" not in ln]
+
+
+@pytest.mark.sim
+def test_bench_render_measures_both_settings_on_real_frames(gl_backend):
+    pytest.importorskip("metaworld")
+    lines = bench_render({"suite": "metaworld", "task": "hammer", "frames": "2", "width": "32", "height": "32",
+                          "backend": gl_backend})
+    header, *rows = _rows(lines)
+    assert header[:4] == ["suite", "task", "camera", "settings"]
+    assert [r[3] for r in rows] == ["evalkit (32x32-nosh-norefl-ms0)", "MuJoCo defaults (32x32-sh-refl-ms4)"]
+    for r in rows:
+        assert r[:3] == ["metaworld", "hammer", "top_cap2"]
+        render_fps, total_fps, frame_std = map(float, r[4:7])
+        assert render_fps > 0 and 0 < total_fps <= render_fps and frame_std > 0  # frames vary: not black
+    (ratio,) = [ln for ln in lines if ln.startswith("metaworld: ")]
+    measured = float(rows[0][4]) / float(rows[1][4])
+    shown = float(re.search(r"render ([0-9.]+)x as many", ratio).group(1))
+    assert shown == pytest.approx(measured, rel=0.05, abs=0.051) and "WARNING" not in ratio
+
+
+def test_bench_embed_compares_fp32_and_bf16_on_the_same_images():
+    lines = bench_embed({"backbone": "tiny_test", "images": "6", "batch": "4"})
+    header, *rows = _rows(lines)
+    assert header == ["precision", "images/s"] and [r[0] for r in rows] == ["fp32", "bf16"]
+    assert all(float(r[1]) > 0 for r in rows)
+    m = re.search(r"bf16 embeds ([0-9.]+)x .* min ([0-9.]+), mean ([0-9.]+)", lines[-1])
+    assert m and float(m.group(1)) > 0
+    assert 0.99 < float(m.group(2)) <= float(m.group(3)) <= 1.0 + 1e-6  # bf16 autocast keeps the embedding
+
+
+@pytest.mark.parametrize("args, words", [
+    (["nope"], "unknown benchmark 'nope'"),
+    (["render", "suite=trifinger"], "unknown MuJoCo-rendered suite 'trifinger'"),
+    (["render", "frames=x"], "frames must be a whole number"),
+    (["embed", "colour=red"], "unknown bench key 'colour'"),
+])
+def test_bench_errors_are_one_line(tmp_path, args, words):
+    out = subprocess.run([sys.executable, "-m", "evalkit", "bench", *args], capture_output=True, text=True,
+                         cwd=tmp_path, timeout=300)
+    assert out.returncode == 2
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and words in lines[0], out.stderr
