@@ -19,7 +19,6 @@ machine, and quote the machine with the figures.
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -185,20 +184,20 @@ def bench_embed(opts: dict[str, str]) -> list[str]:
 
 
 def main(args: list[str]) -> int:
-    """Entry point of ``python -m evalkit bench``."""
+    """``python -m evalkit bench <benchmark> [key=value ...]``: print the figures.
+
+    Raises:
+        EvalkitError: an unknown benchmark or key, or a bad value (the CLI prints it as one line).
+    """
     if not args or args[0] in ("-h", "--help", "help"):
         print(USAGE)
         return 0
     which, rest = args[0], args[1:]
-    try:
-        if which == "render":
-            lines = bench_render(_parse(rest, RENDER_KEYS))
-        elif which == "embed":
-            lines = bench_embed(_parse(rest, EMBED_KEYS))
-        else:
-            raise UnknownNameError("benchmark", which, ("render", "embed"))
-    except EvalkitError as exc:
-        print(f"evalkit: error: {exc}", file=sys.stderr, flush=True)
-        return 2
+    if which == "render":
+        lines = bench_render(_parse(rest, RENDER_KEYS))
+    elif which == "embed":
+        lines = bench_embed(_parse(rest, EMBED_KEYS))
+    else:
+        raise UnknownNameError("benchmark", which, ("render", "embed"))
     print("\n".join(lines), flush=True)
     return 0
