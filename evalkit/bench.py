@@ -31,7 +31,8 @@ USAGE = """usage: python -m evalkit bench <benchmark> [key=value ...]
 
 benchmarks:
   render  frames/s of a MuJoCo suite's env, evalkit's render settings against MuJoCo's defaults:
-          [suite=franka_kitchen,metaworld,...] [task=<name>] [camera=<name>] [frames=20]
+          [suite=<name>,...] (default: every MuJoCo-rendered suite whose simulator is installed)
+          [task=<name>] [camera=<name>] [frames=20]
           [width=224] [height=224] [offsamples=4 (of the defaults variant)] [backend=egl|osmesa] [seed=0]
   embed   images/s of a backbone in fp32 and bf16, and their embeddings' cosine similarity:
           [backbone=random_vit_s16] [weights=random|<path>] [images=64] [batch=32] [seed=0]
@@ -115,20 +116,32 @@ def bench_render(opts: dict[str, str]) -> list[str]:
     from evalkit.envs import get_suite_class, list_suites, make_suite
     from evalkit.render import RenderSettings, check_gl
 
-    gl_suites = [s for s in list_suites() if get_suite_class(s).uses_gl]
-    names = opts.get("suite", "franka_kitchen,metaworld").split(",")
-    for name in names:
-        if name not in gl_suites:
-            raise UnknownNameError("MuJoCo-rendered suite", name, gl_suites)
-    if len(names) > 1 and ("task" in opts or "camera" in opts):
-        raise EvalkitError("bench render: task= and camera= need a single suite=")
     frames = _int(opts, "frames", 20, minimum=1)
     width, height = _int(opts, "width", 224, minimum=1), _int(opts, "height", 224, minimum=1)
     seed = _int(opts, "seed", 0)
     fast = RenderSettings(width=width, height=height, backend=opts.get("backend", "egl"))
     slow = RenderSettings(width=width, height=height, shadows=True, reflections=True,
                           offsamples=_int(opts, "offsamples", MUJOCO_DEFAULT_OFFSAMPLES), backend=fast.backend)
-    check_gl(fast)
+    check_gl(fast)  # selects the GL backend: before anything imports MuJoCo
+    gl_suites = [s for s in list_suites() if get_suite_class(s).uses_gl]
+    skipped = []
+    if "suite" in opts:
+        names = opts["suite"].split(",")
+        for name in names:
+            if name not in gl_suites:
+                raise UnknownNameError("MuJoCo-rendered suite", name, gl_suites)
+    else:  # every MuJoCo-rendered suite that can run here
+        names = []
+        for name in gl_suites:
+            try:
+                make_suite(name).check_available()
+                names.append(name)
+            except EvalkitError as exc:
+                skipped.append(f"{name}: skipped ({exc})")
+        if not names:
+            raise EvalkitError("bench render: no MuJoCo-rendered suite is installed; " + "; ".join(skipped))
+    if len(names) > 1 and ("task" in opts or "camera" in opts):
+        raise EvalkitError("bench render: task= and camera= need a single suite=")
     lines = [f"render benchmark: {frames} frames per variant at {width}x{height}, GL backend {fast.backend}, "
              f"random actions (seed {seed}); frames/s of the render calls and of step + render", "",
              "| suite | task | camera | settings | render frames/s | step + render frames/s | frame std |",
@@ -146,7 +159,7 @@ def bench_render(opts: dict[str, str]) -> list[str]:
                          f"{f.total_fps:.1f} | {f.frame_std:.1f} |")
         ratios.append((name, pair[0].render_fps / pair[1].render_fps, pair[0].total_fps / pair[1].total_fps,
                        min(f.frame_std for f in pair)))
-    lines.append("")
+    lines += ["", *skipped]
     for name, r_render, r_total, std in ratios:
         flag = "" if std > 0 else " WARNING: constant frames (black-frame trap?)"
         lines.append(f"{name}: evalkit's settings render {r_render:.1f}x as many frames/s as MuJoCo's defaults "

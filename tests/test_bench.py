@@ -33,6 +33,25 @@ def test_bench_render_measures_both_settings_on_real_frames(gl_backend):
     assert shown == pytest.approx(measured, rel=0.05, abs=0.051) and "WARNING" not in ratio
 
 
+@pytest.mark.sim
+def test_bench_render_without_suite_covers_every_installed_mujoco_suite(gl_backend):
+    from evalkit.envs import get_suite_class, list_suites, make_suite
+    from evalkit.errors import EvalkitError
+
+    def installed(name):
+        try:
+            make_suite(name).check_available()
+            return True
+        except EvalkitError:
+            return False
+
+    expected = {s for s in list_suites() if get_suite_class(s).uses_gl and installed(s)}
+    lines = bench_render({"frames": "1", "width": "24", "height": "24", "backend": gl_backend})
+    _, *rows = _rows(lines)
+    assert {r[0] for r in rows} == expected and len(rows) == 2 * len(expected)
+    assert "trifinger" not in {r[0] for r in rows}  # pybullet's renderer: nothing to compare
+
+
 def test_bench_embed_compares_fp32_and_bf16_on_the_same_images():
     lines = bench_embed({"backbone": "tiny_test", "images": "6", "batch": "4"})
     header, *rows = _rows(lines)
