@@ -556,3 +556,22 @@ def test_script_variants_are_fixed_and_within_their_ranges() -> None:
 
     with pytest.raises(UnknownNameError, match="script"):
         KitchenScriptedExpert("knob1_on", script="hook")
+
+
+@pytest.mark.sim
+def test_hook_reach_error_tells_resets_in_reach_from_the_others() -> None:
+    """The README's reach measure: on seed 7106 the fingertips can get behind the left door's bar (the
+    expert succeeds there), on 7016 (desk shifted left and away) no arm configuration brings them
+    within 3 cm of it; the microwave's bar is in reach. The env's state is left as it was."""
+    from evalkit.policies.experts.franka_kitchen import REACH_TOLERANCE, hook_reach_error
+
+    env = SUITE.make_env("ldoor_open", render=None)
+    env.reset(7106)
+    start = env.get_state()
+    assert hook_reach_error(env) < REACH_TOLERANCE
+    np.testing.assert_array_equal(env.get_state(), start)
+    env.reset(7016)
+    assert hook_reach_error(env) > 0.03
+    micro = SUITE.make_env("micro_open", render=None)
+    micro.reset(7000)
+    assert hook_reach_error(micro, "micro_open") < REACH_TOLERANCE
