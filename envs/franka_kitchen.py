@@ -252,7 +252,10 @@ class FrankaKitchenTaskEnv(TaskEnv):
         ranges = np.array([m.jnt_range[m.joint(j).id] for j in GOAL_JOINTS])
         self.goal_ranges = ranges[:, 1] - ranges[:, 0]
         self.goal = self._key_qpos[self._goal_qadr].copy()
-        self.goal[list(GOAL_JOINTS).index(joint)] = goal
+        self._goal_index = list(GOAL_JOINTS).index(joint)
+        self.goal[self._goal_index] = goal
+        self.goal_tolerance = SOLVED_TOLERANCE * float(self.goal_ranges[self._goal_index])
+        """The task's goal joint counts as solved within this error (0.15 x its range)."""
         kettle = m.joint("kettle")
         self._kettle_qadr = int(m.jnt_qposadr[kettle.id])
         self._kettle_start = self._key_qpos[self._kettle_qadr:self._kettle_qadr + 7].copy()
@@ -321,7 +324,7 @@ class FrankaKitchenTaskEnv(TaskEnv):
         err = self.goal_errors()
         solved = self.is_solved()
         return StepResult(reward=-float(np.sum(np.abs(err))), success=solved,
-                          info={"goal_error": float(abs(err[list(GOAL_JOINTS).index(self.goal_joint)]))})
+                          info={"goal_error": float(abs(err[self._goal_index]))})
 
     def goal_errors(self) -> np.ndarray:
         """Goal minus current value of every articulated goal joint (order of :data:`GOAL_JOINTS`)."""

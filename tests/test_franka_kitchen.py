@@ -558,6 +558,7 @@ def test_script_variants_are_fixed_and_within_their_ranges() -> None:
         KitchenScriptedExpert("knob1_on", script="hook")
 
 
+@needs_kitchen
 @pytest.mark.sim
 def test_hook_reach_error_tells_resets_in_reach_from_the_others() -> None:
     """The README's reach measure: on seed 7106 the fingertips can get behind the left door's bar (the

@@ -820,13 +820,7 @@ class KitchenPlanningExpert:
                 closest = min(closest, float(result.info["goal_error"]))
         finally:
             env.set_state(start)
-        return solved, closest / self._tolerance(env)
-
-    @staticmethod
-    def _tolerance(env: "TaskEnv") -> float:
-        from evalkit.envs.franka_kitchen import GOAL_JOINTS, SOLVED_TOLERANCE
-
-        return SOLVED_TOLERANCE * float(env.goal_ranges[list(GOAL_JOINTS).index(env.goal_joint)])
+        return solved, closest / env.goal_tolerance
 
     def _perturbed(self, plan: dict[str, Any], defaults: KitchenScriptedExpert,
                    rng: np.random.Generator) -> dict[str, Any]:
