@@ -124,32 +124,33 @@ def bench_render(opts: dict[str, str]) -> list[str]:
                           offsamples=_int(opts, "offsamples", MUJOCO_DEFAULT_OFFSAMPLES), backend=fast.backend)
     check_gl(fast)  # selects the GL backend: before anything imports MuJoCo
     gl_suites = [s for s in list_suites() if get_suite_class(s).uses_gl]
-    skipped = []
-    if "suite" in opts:
-        names = opts["suite"].split(",")
-        for name in names:
-            if name not in gl_suites:
-                raise UnknownNameError("MuJoCo-rendered suite", name, gl_suites)
-    else:  # every MuJoCo-rendered suite that can run here
-        names = []
-        for name in gl_suites:
-            try:
-                make_suite(name).check_available()
-                names.append(name)
-            except EvalkitError as exc:
-                skipped.append(f"{name}: skipped ({exc})")
-        if not names:
-            raise EvalkitError("bench render: no MuJoCo-rendered suite is installed; " + "; ".join(skipped))
-    if len(names) > 1 and ("task" in opts or "camera" in opts):
+    named = "suite" in opts
+    names = opts["suite"].split(",") if named else gl_suites  # default: every one that can run here
+    for name in names:
+        if name not in gl_suites:
+            raise UnknownNameError("MuJoCo-rendered suite", name, gl_suites)
+    skipped, suites = [], []
+    for name in names:
+        suite = make_suite(name)
+        try:
+            suite.check_available()
+        except EvalkitError as exc:
+            if named:
+                raise
+            skipped.append(f"{name}: skipped ({exc})")
+            continue
+        suites.append(suite)
+    if not suites:
+        raise EvalkitError("bench render: no MuJoCo-rendered suite is installed; " + "; ".join(skipped))
+    if len(suites) > 1 and ("task" in opts or "camera" in opts):
         raise EvalkitError("bench render: task= and camera= need a single suite=")
     lines = [f"render benchmark: {frames} frames per variant at {width}x{height}, GL backend {fast.backend}, "
              f"random actions (seed {seed}); frames/s of the render calls and of step + render", "",
              "| suite | task | camera | settings | render frames/s | step + render frames/s | frame std |",
              "|---|---|---|---|---|---|---|"]
     ratios = []
-    for name in names:
-        suite = make_suite(name)
-        suite.check_available()
+    for suite in suites:
+        name = suite.name
         task = suite.check_task(opts["task"]) if "task" in opts else suite.tasks[0]
         camera = suite.check_camera(opts["camera"]) if "camera" in opts else suite.run_cameras()[0]
         pair = [_measure_render(suite, task, camera, s, frames, seed, label)
