@@ -13,8 +13,9 @@ machine, and quote the machine with the figures.
   ``offsamples=`` sets it); frames per second of the render calls, of step + render, the ratio,
   and whether the frames vary (all-black frames are a known trap of headless rendering).
 - ``embed``: a backbone embedding the same seeded random images in fp32 and in bf16
-  autocast (the quick protocol's precision); images per second, the ratio, and the
-  cosine similarity between the fp32 and the bf16 embeddings.
+  autocast; images per second, the ratio, the cosine similarity between the fp32 and the
+  bf16 embeddings, a warning where bf16 is the slower one (a CPU without native bf16), and
+  what ``precision=auto`` (the quick protocol's precision) picks on this machine and why.
 """
 
 from __future__ import annotations
@@ -173,6 +174,7 @@ def bench_embed(opts: dict[str, str]) -> list[str]:
     import torch
 
     from evalkit.backbones import create_backbone
+    from evalkit.backbones.precision import resolve_precision
 
     name = opts.get("backbone", "random_vit_s16")
     n, batch = _int(opts, "images", 64, minimum=1), _int(opts, "batch", 32, minimum=1)
@@ -194,6 +196,11 @@ def bench_embed(opts: dict[str, str]) -> list[str]:
              *(f"| {p} | {results[p][0]:.1f} |" for p in ("fp32", "bf16")), "",
              f"bf16 embeds {results['bf16'][0] / results['fp32'][0]:.2f}x as many images/s as fp32; cosine "
              f"similarity of the embeddings: min {cos.min().item():.6f}, mean {cos.mean().item():.6f}"]
+    chosen, probe = resolve_precision("auto", "cpu")
+    if results["bf16"][0] < results["fp32"][0]:
+        lines.append(f"WARNING: bf16 is slower than fp32 on this CPU (capability "
+                     f"{torch.backends.cpu.get_cpu_capability()}: no native bf16); run with precision=fp32")
+    lines.append(f"precision=auto picks {chosen} here: {probe['reason']}")
     return lines
 
 

@@ -229,12 +229,14 @@ def build_backbone(cfg: Any, protocol: Any) -> Any:
     bcfg = cfg.backbone
     backbone_entry(bcfg.name)
     opts = {f: bcfg.get(f) for f in BACKBONE_FIELDS if f != "weights" and bcfg.get(f) is not None}
-    opts.setdefault("precision", protocol.precision)
-    model = create_backbone(bcfg.name, weights=bcfg.get("weights"), **opts)
+    opts.setdefault("precision", protocol.precision)  # auto: probed on cfg.device (evalkit.backbones.precision)
+    model = create_backbone(bcfg.name, weights=bcfg.get("weights"), device=cfg.device, **opts)
+    if model.precision_choice:
+        log.info("backbone precision auto -> %s: %s", model.precision, model.precision_choice["probe"]["reason"])
     if "resize" not in opts:
         size = model.preprocessing.input_size
         model.with_preprocessing(resize=round(size / protocol.crop_pct))
-    return model.to(cfg.device)
+    return model
 
 
 def cmd_demos(cfg: Any) -> None:

@@ -82,7 +82,9 @@ class ProtocolConfig:
         render_size: Square render size in pixels.
         crop_pct: Centre-crop fraction: frames are resized to ``input_size / crop_pct``
             before the crop (0.875: Resize(256) + CenterCrop(224); 1.0: no crop).
-        precision: Backbone precision, ``fp32`` or ``bf16``.
+        precision: Backbone precision: ``fp32``, ``bf16``, or ``auto`` (bf16 only where a short
+            probe at start shows it faster than fp32 on the device; the record and the
+            benchmark id name the precision used).
         train: Optimisation.
         eval: Rollouts.
     """

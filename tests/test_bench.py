@@ -9,6 +9,7 @@ import sys
 import pytest
 
 from evalkit.bench import bench_embed, bench_render
+from evalkit.errors import EvalkitError
 
 
 def _rows(lines: list[str]) -> list[list[str]]:
@@ -57,9 +58,28 @@ def test_bench_embed_compares_fp32_and_bf16_on_the_same_images():
     header, *rows = _rows(lines)
     assert header == ["precision", "images/s"] and [r[0] for r in rows] == ["fp32", "bf16"]
     assert all(float(r[1]) > 0 for r in rows)
-    m = re.search(r"bf16 embeds ([0-9.]+)x .* min ([0-9.]+), mean ([0-9.]+)", lines[-1])
+    ratio_line = next(ln for ln in lines if ln.startswith("bf16 embeds"))
+    m = re.search(r"bf16 embeds ([0-9.]+)x .* min ([0-9.]+), mean ([0-9.]+)", ratio_line)
     assert m and float(m.group(1)) > 0
     assert 0.99 < float(m.group(2)) <= float(m.group(3)) <= 1.0 + 1e-6  # bf16 autocast keeps the embedding
+    # it says what precision=auto picks here, and warns exactly when bf16 was the slower one
+    fp32, bf16 = (float(r[1]) for r in rows)
+    assert re.fullmatch(r"precision=auto picks (fp32|bf16) here: bf16 GEMM .* GFLOP/s vs fp32 .*", lines[-1])
+    assert any(ln.startswith("WARNING: bf16 is slower than fp32") for ln in lines) == (bf16 < fp32)
+
+
+def test_precision_auto_is_resolved_by_a_probe_and_recorded():
+    from evalkit.backbones import create_backbone
+    from evalkit.backbones.precision import BF16_MARGIN, resolve_precision
+
+    chosen, probe = resolve_precision("auto", "cpu")
+    assert chosen == ("bf16" if probe["bf16_gflops"] >= BF16_MARGIN * probe["fp32_gflops"] else "fp32")
+    assert resolve_precision("bf16") == ("bf16", None) and resolve_precision("fp32") == ("fp32", None)
+    model = create_backbone("tiny_test", weights="random", precision="auto")
+    assert model.precision == chosen and model.precision_choice == {"requested": "auto", "probe": probe}
+    assert model.identity()["precision"] == chosen  # the cache key holds what was used, never "auto"
+    with pytest.raises(EvalkitError, match="unknown precision 'fp16'"):
+        create_backbone("tiny_test", weights="random", precision="fp16")
 
 
 @pytest.mark.parametrize("args, words", [

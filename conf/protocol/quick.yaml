@@ -1,12 +1,13 @@
 # The CPU-minutes variant: same pipeline, fewer demos, episodes and epochs, 224x224 renders
-# fed to the backbone without resize/crop, bf16 embeddings. Every reduction is named in the
+# fed to the backbone without resize/crop, embeddings in bf16 where this machine runs bf16
+# faster than fp32 (precision: auto), otherwise fp32. Every reduction is named in the
 # record's `protocol` section and in the benchmark id.
 name: quick
 description: CPU-minutes variant with fewer demos, episodes and epochs
 demos: 5
 render_size: 224          # render 224x224 directly: no Resize(256) + CenterCrop(224)
 crop_pct: 1.0             # no resize: the 224 render is the network input
-precision: bf16
+precision: auto           # bf16 where a start-up probe finds it faster here (AMX, AVX512-BF16, CUDA), else fp32
 seeds: [0, 1, 2]          # `seeds=protocol` sweeps these
 train:
   unit: epoch

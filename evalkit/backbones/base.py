@@ -15,9 +15,10 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
+from evalkit.backbones.precision import PRECISIONS
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,8 @@ class Backbone(torch.nn.Module):
     ):
         super().__init__()
         if precision not in PRECISIONS:
-            raise ValueError(f"unknown precision '{precision}'; choose one of: {', '.join(PRECISIONS)}")
+            raise ValueError(f"unknown precision '{precision}'; choose one of: {', '.join(PRECISIONS)} "
+                             "(precision=auto is resolved by create_backbone)")
         self.name = name
         self.arch = arch
         self.embed_dim = embed_dim
@@ -131,6 +133,8 @@ class Backbone(torch.nn.Module):
         self.weights = weights
         self.precision = precision
         self.batch_size = batch_size
+        # how the precision was chosen: {"requested": "auto", "probe": {...}} (create_backbone), else None
+        self.precision_choice: dict[str, Any] | None = None
 
     def forward_features(self, x: torch.Tensor) -> torch.Tensor:
         """Embed preprocessed input ``float [B, 3, S, S]`` -> ``[B, embed_dim]``."""

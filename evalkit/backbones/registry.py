@@ -105,20 +105,38 @@ def backbone_entry(name: str) -> BackboneEntry:
     return _REGISTRY[name]
 
 
-def create_backbone(name: str, weights: str | None = None, **overrides: Any) -> Backbone:
+def create_backbone(name: str, weights: str | None = None, device: str | None = None,
+                    **overrides: Any) -> Backbone:
     """Build the backbone registered as ``name``, frozen and in eval mode.
 
     Args:
         name: A name from :func:`list_backbones`.
         weights: A weights file for backbones that load one (``None``: the backbone's default).
-        **overrides: Backbone options such as ``precision``, ``pool``, ``batch_size``, or
-            preprocessing fields (``resize``, ``input_size``, ``crop``, ``interpolation``).
+        device: Move the backbone there (``None``: stay on the CPU). ``precision="auto"`` is
+            resolved for this device (:func:`evalkit.backbones.precision.resolve_precision`).
+        **overrides: Backbone options such as ``precision`` (``fp32``, ``bf16`` or ``auto``),
+            ``pool``, ``batch_size``, or preprocessing fields (``resize``, ``input_size``,
+            ``crop``, ``interpolation``).
 
     Returns:
-        The backbone, with ``requires_grad`` off on every parameter.
+        The backbone, with ``requires_grad`` off on every parameter; for ``precision="auto"``,
+        :attr:`Backbone.precision_choice` holds the probe behind the choice.
     """
+    from evalkit.backbones.precision import resolve_precision
+
     entry = backbone_entry(name)
+    requested = overrides.get("precision")
+    probe = None
+    if requested is not None:
+        try:
+            overrides["precision"], probe = resolve_precision(requested, device or "cpu")
+        except ValueError as exc:
+            raise EvalkitError(f"backbone.precision: {exc}") from None
     model = entry.factory(weights=weights, **overrides)
+    if probe is not None:
+        model.precision_choice = {"requested": requested, "probe": probe}
+    if device is not None:
+        model = model.to(device)
     model.eval()
     for p in model.parameters():
         p.requires_grad_(False)
