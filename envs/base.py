@@ -145,7 +145,10 @@ class Suite(abc.ABC):
     extra: ClassVar[str]
     """The pip extra that installs the simulator: ``pip install 'evalkit[<extra>]'``."""
     metrics: ClassVar[tuple[str, ...]]
-    """Episode metrics this suite reports; the first is the primary one (what tables show)."""
+    """Episode metrics this suite reports; the first is the primary one (what tables show, and
+    what selects the "highest" evaluation)."""
+    lower_is_better: ClassVar[tuple[str, ...]] = ()
+    """Metrics where a smaller value is better (e.g. a distance): never maximised."""
 
     # --- names -------------------------------------------------------------------------
     def check_task(self, task: str) -> str:

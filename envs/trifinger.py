@@ -415,6 +415,7 @@ class TriFingerSuite(Suite):
     default_camera: ClassVar[str] = "image_60"
     extra: ClassVar[str] = "trifinger"
     metrics: ClassVar[tuple[str, ...]] = ("scaled_success", "distance_cm")
+    lower_is_better: ClassVar[tuple[str, ...]] = ("distance_cm",)
     packages: ClassVar[tuple[str, ...]] = ("trifinger-simulation", "pybullet")
     uses_gl: ClassVar[bool] = False  # pybullet's CPU TinyRenderer: no EGL/OSMesa needed
 

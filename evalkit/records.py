@@ -72,11 +72,39 @@ def iter_records(results_dir: str | Path) -> list[dict[str, Any]]:
     return [load_record(p) for p in sorted(runs.glob("*.json")) if not p.name.startswith(".")]
 
 
-def summarise(evaluations: list[dict[str, Any]], metrics: tuple[str, ...] | list[str]) -> tuple[dict, dict]:
-    """``highest`` (max over evaluations) and ``final`` (last evaluation) of each metric."""
-    highest = {m: max(e[m] for e in evaluations) for m in metrics} if evaluations else {}
-    final = {m: evaluations[-1][m] for m in metrics} if evaluations else {}
-    return highest, final
+def best_evaluation(evaluations: list[dict[str, Any]], primary: str, lower_is_better: bool = False) -> int:
+    """Index of the evaluation with the best ``primary`` metric; ties go to the earlier one.
+
+    That is how the original loops pick their reported maximum: they keep a running best and
+    replace it only on a strictly better value (CortexBench's ``train_loop.py``, R3M's
+    ``train_loop.py``), so the first of equal evaluations stands.
+    """
+    if not evaluations:
+        raise ValueError("no evaluations to choose from")
+    values = [float(e[primary]) for e in evaluations]
+    best = min(values) if lower_is_better else max(values)
+    return values.index(best)
+
+
+def summarise(evaluations: list[dict[str, Any]], metrics: tuple[str, ...] | list[str],
+              lower_is_better: tuple[str, ...] | list[str] = ()) -> tuple[dict, dict, int | None]:
+    """``highest`` and ``final`` of a run: two evaluations' metrics, never a mix.
+
+    ``highest`` is the evaluation with the best primary metric (``metrics[0]``; the earlier
+    one on a tie), every metric taken from that one evaluation; ``final`` is the last
+    evaluation. A primary metric in ``lower_is_better`` is minimised, not maximised.
+
+    Returns:
+        ``(highest, final, index of the highest evaluation)``; empty dicts and ``None`` without
+        evaluations.
+    """
+    if not evaluations:
+        return {}, {}, None
+    primary = metrics[0]
+    i = best_evaluation(evaluations, primary, primary in lower_is_better)
+    highest = {m: evaluations[i][m] for m in metrics}
+    final = {m: evaluations[-1][m] for m in metrics}
+    return highest, final, i
 
 
 def write_record(path: Path, record: dict[str, Any]) -> Path:

@@ -7,7 +7,8 @@ Everything is computed from the records under ``<results_dir>/runs`` (never from
   tables; a group's benchmark id is printed under them.
 - **Cells.** Within a group a cell is (suite, task, backbone + weights sha256); its seeds
   give the mean and the Student-t 95% confidence interval (:func:`evalkit.stats.mean_ci`),
-  for "highest" (max over the periodic evaluations: what the papers report) and "final".
+  for "highest" (the periodic evaluation with the best primary metric, every metric taken
+  from it: what the papers report) and "final" (the last evaluation).
   A cell with fewer seeds than its protocol asks for is marked ``†``.
 - **Cameras** (``cameras=``): ``mean`` (default; per seed, the mean over the cameras run,
   R3M's convention for Franka Kitchen), ``pool`` (every camera x seed is one sample),
@@ -40,7 +41,7 @@ import numpy as np
 
 from evalkit.errors import EvalkitError
 from evalkit.fileio import atomic_write_bytes, stable_hash
-from evalkit.records import iter_records
+from evalkit.records import best_evaluation, iter_records
 from evalkit.stats import MeanCI, mean_ci
 
 log = logging.getLogger(__name__)
@@ -247,6 +248,20 @@ class Sample:
     created: str
 
 
+def _highest_evaluation(record: dict[str, Any]) -> dict[str, Any]:
+    """The metrics of a record's "highest" evaluation: the one with the best primary metric.
+
+    Records name its index (``highest_evaluation``); for records written before they did (whose
+    "highest" took each metric's maximum on its own), it is chosen here by the same rule
+    (:func:`evalkit.records.best_evaluation`), so no table mixes metrics of two evaluations.
+    """
+    evals = record.get("evaluations") or []
+    i = record.get("highest_evaluation")
+    if i is None and evals:
+        i = best_evaluation(evals, record["primary_metric"])
+    return evals[i] if i is not None and 0 <= i < len(evals) else record["highest"]
+
+
 def load_samples(opts: ReportOptions) -> tuple[list[Sample], list[str]]:
     """The records that pass the filters, as samples; and warnings (duplicates, missing metric)."""
     records = iter_records(opts.results_dir)
@@ -286,7 +301,8 @@ def load_samples(opts: ReportOptions) -> tuple[list[Sample], list[str]]:
             group=(c["protocol"], _strip_camera(r["benchmark_id"]), stable_hash(policy, 8)),
             suite=c["suite"], task=c["task"], camera=c["camera"], backbone=key_bb, name=c["backbone"], sha=sha,
             arch=arch_label(r["backbone"].get("arch", "")), seed=int(c["seed"]),
-            highest=float(r["highest"][metric]) * _scale(metric), final=float(r["final"][metric]) * _scale(metric),
+            highest=float(_highest_evaluation(r)[metric]) * _scale(metric),
+            final=float(r["final"][metric]) * _scale(metric),
             metric=metric, required=required_seeds(r), benchmark_id=r["benchmark_id"], created=r.get("created", ""),
         )
         k = (s.group, s.suite, s.task, s.camera, s.backbone, s.seed, s.metric)
@@ -477,7 +493,7 @@ def per_task_tables(samples: list[Sample], opts: ReportOptions) -> list[Table]:
                         bars.append({"row": label, "series": b, "mean": cell.ci.mean, "err": cell.ci.half_width,
                                      "kind": "ours"})
                 rows.append(row)
-            title = (f"{which.capitalize()} {metric} per task ({'max over evaluations' if which == 'highest' else 'last evaluation'}), "
+            title = (f"{which.capitalize()} {metric} per task ({'the best evaluation' if which == 'highest' else 'last evaluation'}), "
                      f"protocol {group[0]}")
             out.append(Table(name, title, header, rows, long, _group_notes(group, ss, opts), bars))
     return out

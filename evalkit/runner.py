@@ -261,7 +261,7 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
         if scalars.enabled:
             for u, loss in enumerate(train["losses"], 1):
                 scalars.scalars({"train/loss": loss}, u)
-        highest, final = summarise(evaluations, suite.metrics)
+        highest, final, best = summarise(evaluations, suite.metrics, suite.lower_is_better)
         scalars.scalars({**{f"highest/{m}": v for m, v in highest.items()},
                          **{f"final/{m}": v for m, v in final.items()}}, spec.protocol.train.length)
         video_files = [str(p) for p in videos.write()] if videos is not None else []
@@ -272,14 +272,16 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
         "cell": {k: v for k, v in spec.cell().items() if k in ("suite", "task", "camera", "backbone", "protocol", "seed")},
         "benchmark_id": spec.bench_id,
         "primary_metric": suite.primary_metric,
-        "highest": highest,
+        "highest": highest,  # the metrics of one evaluation: the one with the best primary metric
+        "highest_evaluation": best,  # its index in "evaluations" (the earlier one on a tie)
         "final": final,
         "evaluations": evaluations,
         "backbone": {
             "name": spec.backbone.name, "arch": spec.backbone.arch, "embed_dim": spec.backbone.embed_dim,
             "weights_source": spec.backbone.weights.source, "weights_sha256": spec.backbone.weights.sha256,
             "weights_notes": spec.backbone.weights.notes, "preprocessing": spec.backbone.preprocessing.as_dict(),
-            "precision": spec.backbone.precision, "pool": getattr(spec.backbone, "pool", None),
+            "precision": spec.backbone.precision, "precision_choice": spec.backbone.precision_choice,
+            "pool": getattr(spec.backbone, "pool", None),
         },
         "protocol": {**spec.protocol.as_dict(),
                      "differences_from_paper": (protocol_differences(spec.protocol, spec.reference_protocol)

@@ -40,10 +40,23 @@ def test_cell_id_is_stable_and_distinguishes_seeds():
     assert cell_id(cell).startswith("s__t__c__b__quick__seed0__")
 
 
-def test_highest_and_final():
+def test_highest_is_one_evaluation_selected_by_the_primary_metric():
+    # 'highest' is the evaluation with the best primary metric, every metric taken from it: never
+    # each metric's own maximum (here x's maximum 1.0 belongs to evaluation 0, not to the best one)
     evals = [{"success": 0.2, "x": 1.0}, {"success": 0.6, "x": 0.0}, {"success": 0.4, "x": 0.5}]
-    highest, final = summarise(evals, ["success", "x"])
-    assert highest == {"success": 0.6, "x": 1.0} and final == {"success": 0.4, "x": 0.5}
+    highest, final, i = summarise(evals, ["success", "x"])
+    assert i == 1 and highest == {"success": 0.6, "x": 0.0} and final == {"success": 0.4, "x": 0.5}
+    # a tie goes to the earlier evaluation, as the original loops keep a running best
+    tie = [{"success": 0.5, "x": 1.0}, {"success": 0.5, "x": 2.0}]
+    assert summarise(tie, ["success", "x"]) == ({"success": 0.5, "x": 1.0}, {"success": 0.5, "x": 2.0}, 0)
+    # TriFinger's case: the best scaled_success comes with its own distance, not the worst distance
+    tri = [{"scaled_success": 0.526, "distance_cm": 7.46}, {"scaled_success": 0.40, "distance_cm": 8.91}]
+    highest, _, i = summarise(tri, ["scaled_success", "distance_cm"], lower_is_better=["distance_cm"])
+    assert i == 0 and highest == {"scaled_success": 0.526, "distance_cm": 7.46}
+    # a lower-is-better primary metric is minimised, never maximised
+    highest, _, i = summarise(tri, ["distance_cm", "scaled_success"], lower_is_better=["distance_cm"])
+    assert i == 0 and highest["distance_cm"] == 7.46
+    assert summarise([], ["success"]) == ({}, {}, None)
 
 
 def test_benchmark_id_names_the_expert_that_made_the_demos(tmp_path, monkeypatch):
