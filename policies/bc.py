@@ -3,8 +3,11 @@
 Two variants from the literature, both expressed by :class:`BCPolicyConfig`:
 
 - CortexBench (mjrl ``FCNetworkWithBatchNorm``): hidden (256, 256, 256), ReLU,
-  3-frame "flare" history ``[e_{t-1} - e_{t-2}, e_t - e_{t-1}, e_t]``.
-- R3M (``FCNetwork``): hidden (256, 256), tanh, no history, last layer scaled by 1e-2.
+  3-frame "flare" history ``[e_{t-1} - e_{t-2}, e_t - e_{t-1}, e_t]``; the input BatchNorm's
+  weight and bias start scaled by 1e-2 (mjrl's ``BatchNormMLP`` scales the last two registered
+  parameters, which are the BatchNorm's there).
+- R3M (``FCNetwork``): hidden (256, 256), tanh, no history; the same 1e-2 rule hits the last
+  Linear layer, because R3M's network registers the BatchNorm first.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from torch import nn
 
 HISTORY_FUSIONS = ("flare", "stack", "none")
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "gelu": nn.GELU}
+INIT_SCALE_TARGETS = ("none", "input_batchnorm", "last_linear")
 
 
 @dataclass
@@ -28,7 +32,12 @@ class BCPolicyConfig:
         history: Number of frames in the history (1 = current frame only).
         fusion: ``flare`` (differences + current), ``stack`` (concatenate) or ``none``.
         batchnorm: BatchNorm1d over the whole input first.
-        last_layer_scale: Multiply the last layer's initial weights and bias by this.
+        init_scale: Multiply the initial parameters of ``init_scale_target`` by this
+            (PyTorch's default initialisation otherwise).
+        init_scale_target: ``input_batchnorm`` (the input BatchNorm's weight and bias: what
+            mjrl's ``BatchNormMLP`` scales by 1e-2, meaning to scale the last layer, because
+            its network registers the BatchNorm after the Linear layers), ``last_linear``
+            (the output layer's weight and bias) or ``none``.
         dropout: Dropout after each hidden activation.
     """
 
@@ -37,7 +46,8 @@ class BCPolicyConfig:
     history: int = 3
     fusion: str = "flare"
     batchnorm: bool = True
-    last_layer_scale: float = 1.0
+    init_scale: float = 1.0
+    init_scale_target: str = "none"
     dropout: float = 0.0
 
 
@@ -102,12 +112,22 @@ class BCPolicy(nn.Module):
             layers += [nn.Linear(a, b), ACTIVATIONS[config.activation]()]
             if config.dropout > 0:
                 layers.append(nn.Dropout(config.dropout))
-        last = nn.Linear(sizes[-1], action_dim)
-        with torch.no_grad():
-            last.weight.mul_(config.last_layer_scale)
-            last.bias.mul_(config.last_layer_scale)
-        layers.append(last)
+        layers.append(nn.Linear(sizes[-1], action_dim))
         self.mlp = nn.Sequential(*layers)
+        self._scale_init(config)
+
+    def _scale_init(self, config: BCPolicyConfig) -> None:
+        if config.init_scale_target not in INIT_SCALE_TARGETS:
+            raise ValueError(f"unknown init_scale_target '{config.init_scale_target}'; choose one of: "
+                             f"{', '.join(INIT_SCALE_TARGETS)}")
+        if config.init_scale_target == "none":
+            return
+        if config.init_scale_target == "input_batchnorm" and not config.batchnorm:
+            raise ValueError("init_scale_target=input_batchnorm needs batchnorm=true")
+        module = self.norm if config.init_scale_target == "input_batchnorm" else self.mlp[-1]
+        with torch.no_grad():
+            module.weight.mul_(config.init_scale)
+            module.bias.mul_(config.init_scale)
 
     def features(self, frames: torch.Tensor, proprio: torch.Tensor | None) -> torch.Tensor:
         """Policy input from embeddings ``[B, history, D]`` and proprio ``[B, P]``."""
