@@ -359,7 +359,9 @@ class AdroitTaskEnv(TaskEnv):
                 reward += 10.0
             if dist < 0.05:
                 reward += 20.0
-        return StepResult(reward=float(reward), success=self.goal_achieved(), info=g)
+        # mj_envs pen_v0: `done = True` once the pen is below 0.075 m (dropped); relocate is never done
+        done = self.task == "pen" and g["object_height"] < 0.075
+        return StepResult(reward=float(reward), success=self.goal_achieved(), info=g, done=bool(done))
 
     def proprio(self) -> np.ndarray:
         """``qpos[:24]`` (pen: hand joints) or ``qpos[:30]`` (relocate: arm + hand joints), ``float32``."""
@@ -539,15 +541,17 @@ class AdroitSuite(Suite):
 
         return make_adroit_expert(task)
 
-    def episode_metrics(self, steps: Sequence[StepResult]) -> dict[str, float]:
+    def episode_metrics(self, steps: Sequence[StepResult], task: str | None = None) -> dict[str, float]:
         """``success``: ``goal_achieved`` on more than 20 (pen) / 25 (relocate) steps; ``goal_steps``: how many.
 
-        The threshold is chosen by the episode length (100 steps: pen, 200: relocate).
+        The threshold is the task's (mj_envs ``evaluate_success`` counts over the path, which
+        ends early when the pen drops); without ``task`` it is chosen by the episode length
+        (100 steps: pen, 200: relocate).
         """
         if not steps:
             raise EvalkitError("adroit: cannot score an episode with no steps")
         n = sum(bool(s.success) for s in steps)
-        threshold = self.success_steps(len(steps))
+        threshold = TASKS[self.check_task(task)].success_steps if task else self.success_steps(len(steps))
         return {"success": float(n > threshold), "goal_steps": float(n)}
 
     @staticmethod

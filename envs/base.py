@@ -59,11 +59,15 @@ class StepResult:
         reward: The simulator's reward for the step.
         success: The suite's per-step success flag.
         info: Anything else the suite wants to keep (floats only, for records).
+        done: The environment ends the episode here (the original env's ``done``, e.g. Adroit
+            pen when the pen drops); evaluations stop the episode after this step where the
+            protocol's ``eval.stop_on_done`` says so.
     """
 
     reward: float
     success: bool
     info: dict[str, float] = field(default_factory=dict)
+    done: bool = False
 
 
 class TaskEnv(abc.ABC):
@@ -103,6 +107,25 @@ class TaskEnv(abc.ABC):
     def observation(self) -> np.ndarray | None:
         """The simulator's own observation vector (for experts); ``None`` if not exposed."""
         return None
+
+    def state_observations(self, seed: int, states: np.ndarray) -> np.ndarray:
+        """The :meth:`observation` at each stored state of an episode started with ``seed``.
+
+        What the state oracle (``backbone=state``) trains on: ``float64 [T, D]``, equal to the
+        observations the live episode saw. The default restores each state and reads the
+        observation; a suite whose observation also depends on the past (MetaWorld's
+        previous-frame half) overrides it.
+        """
+        self.reset(seed)
+        out = []
+        for state in states:
+            self.set_state(state)
+            obs = self.observation()
+            if obs is None:
+                raise EvalkitError(f"{self.spec.suite}/{self.spec.name} exposes no observation(): "
+                                   "backbone=state cannot run on it")
+            out.append(np.asarray(obs, dtype=np.float64))
+        return np.stack(out)
 
     def goal_frame(self, camera: str) -> np.ndarray | None:
         """This episode's goal image from ``camera`` (after ``reset``), ``uint8 [H, W, 3]``.
@@ -220,12 +243,18 @@ class Suite(abc.ABC):
         """The expert that makes demonstrations for ``task``."""
 
     @abc.abstractmethod
-    def episode_metrics(self, steps: Sequence[StepResult]) -> dict[str, float]:
-        """Score one finished episode; keys are :attr:`metrics`."""
+    def episode_metrics(self, steps: Sequence[StepResult], task: str | None = None) -> dict[str, float]:
+        """Score one finished episode of ``task`` (it may have ended before the horizon on
+        ``done``); keys are :attr:`metrics`."""
 
     def keep_demo(self, metrics: dict[str, float]) -> bool:
         """Whether an expert episode is good enough to keep as a demonstration."""
         return bool(metrics[self.primary_metric] > 0)
+
+    def expert_note(self, task: str) -> str | None:
+        """Why the task's expert stays below the usual bar, if it does (records and report
+        footnotes carry it beside the measured rate); ``None`` for the others."""
+        return None
 
     def demo_attempts_factor(self, task: str) -> int:
         """Expert episodes tried per demonstration wanted before recording gives up (default 4:

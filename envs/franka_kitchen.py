@@ -414,7 +414,15 @@ class FrankaKitchenSuite(Suite):
 
         return KitchenPlanningExpert(task)
 
-    def episode_metrics(self, steps: Sequence[StepResult]) -> dict[str, float]:
+    def expert_note(self, task: str) -> str | None:
+        """ldoor_open keeps the benchmark's definition with the expert's measured rate (71-76%)."""
+        if task == "ldoor_open":
+            return ("the benchmark's task kept as defined: in about a fifth of its resets no arm configuration "
+                    "reaches behind the door's handle bar (hook_reach_error), and the expert solves 89-92% of the "
+                    "others; 71-76% over all resets, so its kept demos lean towards resets in reach")
+        return None
+
+    def episode_metrics(self, steps: Sequence[StepResult], task: str | None = None) -> dict[str, float]:
         """``success``: solved on more than 5 steps (the original); ``solved_steps``: how many."""
         if not steps:
             raise EvalkitError("franka_kitchen: cannot score an episode with no steps")

@@ -4,8 +4,9 @@ The simulator is imported only inside methods, so listing suites stays cheap.
 
 Cameras. CortexBench renders MetaWorld from ``top_cap2``, a camera that exists only in a
 fork of MetaWorld (``mode="targetbody"``, target body ``tablelink``, world position
-``(0.0, 0.9, 0.6)``; see PROTOCOL.md). evalkit renders it as an equivalent free camera
-(:class:`evalkit.render.TargetBodyCamera`) without changing the upstream model; a test
+``(0.0, 0.9, 0.6)``: suraj-nair-1/metaworld commit 4e896a5, ``xyz_base.xml``). evalkit
+renders it as an equivalent free camera (:class:`evalkit.render.TargetBodyCamera`) without
+changing the upstream model; a test
 checks it pixel for pixel against the same camera compiled into the model. The upstream
 cameras are rendered by name and oriented so that world "up" points up in the image
 (checked from each camera's frame and by looking at saved frames):
@@ -204,6 +205,19 @@ class MetaWorldTaskEnv(TaskEnv):
             space = env.sawyer_observation_space
             self._obs = np.clip(obs, space.low, space.high).astype(np.float64)
 
+    def state_observations(self, seed: int, states: np.ndarray) -> np.ndarray:
+        """The 39-D observations of an episode's stored states, as the live episode saw them.
+
+        :meth:`set_state` fills the previous-frame half with the current frame (as after a
+        reset); here each step's previous-frame half is the step before's current-frame half,
+        as MetaWorld's ``_get_obs`` keeps it (both halves have the same bounds, so clipping
+        commutes with the copy).
+        """
+        obs = super().state_observations(seed, states)
+        half = (obs.shape[1] - 3) // 2  # [current (18), previous (18), goal (3)]
+        obs[1:, half : 2 * half] = obs[:-1, :half]
+        return obs
+
     # --- rendering -----------------------------------------------------------------------
     def render(self, camera: str) -> np.ndarray:
         """The current frame from ``camera``, ``uint8 [H, W, 3]``, upright."""
@@ -274,7 +288,7 @@ class MetaWorldSuite(Suite):
 
         return MetaWorldScriptedExpert(task)
 
-    def episode_metrics(self, steps: Sequence[StepResult]) -> dict[str, float]:
+    def episode_metrics(self, steps: Sequence[StepResult], task: str | None = None) -> dict[str, float]:
         """``success``: flag at the last step (CortexBench); ``success_any``: at any step."""
         if not steps:
             raise EvalkitError("metaworld: cannot score an episode with no steps")

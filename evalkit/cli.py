@@ -169,6 +169,10 @@ def cmd_run(cfg: Any) -> list[dict[str, Any]]:
     suite, tasks = _suite_and_tasks(cfg)
     cameras = [suite.check_camera(cfg.camera)] if cfg.camera else list(suite.run_cameras())
     backbone = build_backbone(cfg, protocol)
+    if backbone.inputs == "state":  # the state oracle renders nothing: one cell per task, camera "none"
+        if cfg.camera:
+            raise EvalkitError("backbone=state renders nothing: drop camera=")
+        cameras = ["none"]
     policy_name, policy = resolve_policy(cfg)
 
     from evalkit.runner import CellSpec, run_cell
@@ -236,6 +240,8 @@ def build_backbone(cfg: Any, protocol: Any) -> Any:
     if "resize" not in opts:
         size = model.preprocessing.input_size
         model.with_preprocessing(resize=round(size / protocol.crop_pct))
+    if protocol.interpolation and "interpolation" not in opts:  # the original pipeline's resize (TriFinger)
+        model.with_preprocessing(interpolation=protocol.interpolation)
     return model
 
 

@@ -18,19 +18,55 @@ from evalkit.render import RenderSettings
 from evalkit.policies.bc import BCPolicyConfig
 
 
+SAMPLINGS = ("shuffle", "replacement")
+SEED_MODES = ("same", "epoch")
+
+
+@dataclass(frozen=True)
+class EvalPoint:
+    """When one evaluation runs: after ``epochs`` BC epochs and ``steps`` optimiser steps.
+
+    ``epochs == 0`` is the rollout before any training (``eval_at_start``).
+    """
+
+    epochs: int
+    steps: int
+
+
+@dataclass(frozen=True)
+class TrainPlan:
+    """A protocol's training laid out for a dataset: epochs, minibatches per epoch, evaluations."""
+
+    epochs: int
+    batches_per_epoch: int
+    evaluations: tuple[EvalPoint, ...]
+
+
 @dataclass
 class TrainConfig:
-    """Behaviour-cloning optimisation.
+    """Behaviour-cloning optimisation, organised in epochs over the demos as the original loops.
 
     Attributes:
-        unit: ``epoch`` (passes over the demos) or ``step`` (optimiser steps).
+        unit: ``epoch``: ``length`` and ``eval_every`` count BC epochs (CortexBench, TriFinger);
+            ``step``: they count optimiser steps (R3M: training still runs whole epochs, an
+            evaluation follows the epoch in which the step count reaches or crosses a multiple of
+            ``eval_every``, and training stops after the first epoch that ends past ``length``).
         length: Training length in ``unit``s.
         batch_size: Samples per optimiser step.
         optimizer: ``adam`` or ``adamw``.
         lr: Learning rate.
         weight_decay: Weight decay.
-        eval_every: Evaluate every this many ``unit``s.
-        eval_at_end: Also evaluate after the last unit (if not already on the schedule).
+        sampling: ``shuffle``: each epoch is a shuffled pass in ``ceil(N / batch_size)``
+            minibatches (a PyTorch ``DataLoader(shuffle=True)``: CortexBench, TriFinger);
+            ``replacement``: each epoch is ``floor(N / batch_size)`` minibatches drawn with
+            replacement (mjrl's and R3M's ``BC.fit``: ``np.random.choice(N, size=batch)``).
+        eval_every: Evaluate every this many ``unit``s (0: never on a schedule).
+        eval_offset: With ``unit=epoch``, evaluate after ``k * eval_every + eval_offset`` epochs
+            (k >= 1). CortexBench's ``epoch % 5 == 0 and epoch > 0`` on its 0-based epoch index,
+            checked after training that epoch, is ``eval_every=5, eval_offset=1``: after 6, 11,
+            ..., 96 epochs.
+        eval_at_start: Also roll out once before training; it counts in "highest" (TriFinger).
+        eval_at_end: Also evaluate after the last epoch (if not already on the schedule).
     """
 
     unit: str = "epoch"
@@ -39,15 +75,66 @@ class TrainConfig:
     optimizer: str = "adam"
     lr: float = 1e-3
     weight_decay: float = 0.0
+    sampling: str = "shuffle"
     eval_every: int = 5
+    eval_offset: int = 0
+    eval_at_start: bool = False
     eval_at_end: bool = True
 
+    def check(self) -> None:
+        """Raise :class:`EvalkitError` naming the first bad field."""
+        if self.unit not in ("epoch", "step"):
+            raise EvalkitError(f"protocol.train.unit must be epoch or step, got '{self.unit}'")
+        if self.sampling not in SAMPLINGS:
+            raise EvalkitError(f"protocol.train.sampling must be one of {', '.join(SAMPLINGS)}, got '{self.sampling}'")
+        for key in ("length", "batch_size"):
+            if getattr(self, key) < 1:
+                raise EvalkitError(f"protocol.train.{key} must be >= 1, got {getattr(self, key)}")
+        if self.eval_every < 0 or self.eval_offset < 0:
+            raise EvalkitError("protocol.train.eval_every and eval_offset must be >= 0")
+
+    def batches_per_epoch(self, n_samples: int) -> int:
+        """Optimiser steps in one epoch over ``n_samples`` (a last minibatch of one sample is
+        skipped: BatchNorm cannot train on it)."""
+        if self.sampling == "replacement":
+            return n_samples // self.batch_size
+        full, rest = divmod(n_samples, self.batch_size)
+        return full + (1 if rest > 1 else 0)
+
     def eval_points(self) -> list[int]:
-        """The units after which an evaluation runs, ascending."""
-        points = list(range(self.eval_every, self.length + 1, self.eval_every)) if self.eval_every > 0 else []
+        """With ``unit=epoch``: the epoch counts after which an evaluation runs, ascending."""
+        first = self.eval_every + self.eval_offset
+        points = list(range(first, self.length + 1, self.eval_every)) if self.eval_every > 0 else []
         if self.eval_at_end and (not points or points[-1] != self.length):
             points.append(self.length)
         return points
+
+    def plan(self, n_samples: int) -> TrainPlan:
+        """The epochs, minibatches per epoch and evaluation points of training on ``n_samples``.
+
+        Raises:
+            EvalkitError: the dataset is too small for one minibatch.
+        """
+        self.check()
+        per_epoch = self.batches_per_epoch(n_samples)
+        if per_epoch < 1:
+            raise EvalkitError(f"{n_samples} demo steps give no minibatch of {self.batch_size} "
+                               f"(sampling={self.sampling}); lower protocol.train.batch_size or add demos")
+        evals = [EvalPoint(0, 0)] if self.eval_at_start else []
+        if self.unit == "epoch":
+            evals += [EvalPoint(e, e * per_epoch) for e in self.eval_points()]
+            return TrainPlan(self.length, per_epoch, tuple(evals))
+        epochs, steps = 0, 0
+        while True:  # R3M: whole epochs until the step count exceeds the length
+            last, epochs, steps = steps, epochs + 1, steps + per_epoch
+            due = self.eval_every > 0 and steps // self.eval_every > last // self.eval_every
+            if steps > self.length:
+                if due or self.eval_at_end:
+                    evals.append(EvalPoint(epochs, steps))
+                break
+            if due:
+                evals.append(EvalPoint(epochs, steps))
+        return TrainPlan(epochs, per_epoch, tuple(evals))
 
 
 @dataclass
@@ -56,19 +143,24 @@ class EvalConfig:
 
     Attributes:
         episodes: Episodes per evaluation.
-        seed_mode: ``same``: every evaluation uses episode seeds ``seed*1000 + j``;
-            ``per_eval``: evaluation ``i`` uses base ``seed + i``.
+        seed_mode: ``same``: every evaluation runs episodes ``seed + j`` (CortexBench:
+            ``sample_paths(base_seed=seed)``, mjrl seeding episode ``j`` with ``base_seed + j``);
+            ``epoch``: the evaluation after BC epoch index ``e`` (0-based: the epoch just
+            trained) runs episodes ``seed + e + j`` (R3M's ``base_seed = seed + epoch``).
+        stop_on_done: End an episode when the environment says it is done (mjrl's sampler:
+            Adroit pen when the pen drops); ``false`` runs every episode to the horizon.
     """
 
     episodes: int = 25
     seed_mode: str = "same"
+    stop_on_done: bool = True
 
-    def episode_seeds(self, seed: int, eval_index: int) -> list[int]:
-        """Seeds of the episodes of evaluation ``eval_index``."""
-        if self.seed_mode not in ("same", "per_eval"):
-            raise EvalkitError(f"unknown eval.seed_mode '{self.seed_mode}'; choose one of: same, per_eval")
-        base = seed if self.seed_mode == "same" else seed + eval_index
-        return [base * 1000 + j for j in range(self.episodes)]
+    def episode_seeds(self, seed: int, point: EvalPoint) -> list[int]:
+        """Seeds of the episodes of the evaluation at ``point``."""
+        if self.seed_mode not in SEED_MODES:
+            raise EvalkitError(f"unknown eval.seed_mode '{self.seed_mode}'; choose one of: {', '.join(SEED_MODES)}")
+        base = seed if self.seed_mode == "same" else seed + max(point.epochs - 1, 0)
+        return [base + j for j in range(self.episodes)]
 
 
 @dataclass
@@ -85,6 +177,9 @@ class ProtocolConfig:
         precision: Backbone precision: ``fp32``, ``bf16``, or ``auto`` (bf16 only where a short
             probe at start shows it faster than fp32 on the device; the record and the
             benchmark id name the precision used).
+        interpolation: The resize interpolation the original pipeline uses (TriFinger's
+            ``vit_transforms``: ``bicubic``), over the backbone's own; ``None`` keeps the
+            backbone's (``backbone.interpolation=`` overrides both).
         train: Optimisation.
         eval: Rollouts.
     """
@@ -95,6 +190,7 @@ class ProtocolConfig:
     render_size: int = 256
     crop_pct: float = 0.875
     precision: str = "fp32"
+    interpolation: str | None = None
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
 

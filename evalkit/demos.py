@@ -31,7 +31,8 @@ from evalkit.render import RenderSettings
 log = logging.getLogger(__name__)
 
 DEMO_SEED_BASE = 1_000_000
-"""Demo episodes use seeds from here on; evaluation episodes use small seeds (``seed*1000 + j``)."""
+"""Demo episodes use seeds from here on; evaluation episodes use seeds below it (``seed + j``, or
+``seed + epoch + j``: :meth:`evalkit.config.EvalConfig.episode_seeds`), so none replays a demo's start."""
 
 
 @dataclass
@@ -163,7 +164,7 @@ def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int) ->
         np.stack(states).astype(np.float64),
         np.stack(actions).astype(np.float32),
         np.stack(proprio).astype(np.float32).reshape(spec.horizon, spec.proprio_dim),
-        suite.episode_metrics(steps),
+        suite.episode_metrics(steps, task=task),
     )
 
 

@@ -74,8 +74,12 @@ class Evaluator:
             env.close()
         self._envs.clear()
 
-    def evaluate(self, policy: BCPolicy, seeds: list[int], label: str = "eval") -> dict[str, Any]:
+    def evaluate(self, policy: BCPolicy, seeds: list[int], label: str = "eval",
+                 stop_on_done: bool = True) -> dict[str, Any]:
         """Run one episode per seed with the policy's mean action.
+
+        With ``stop_on_done`` an episode ends at the step whose :class:`StepResult` says
+        ``done`` (that step included), as mjrl's sampler ends a path; otherwise at the horizon.
 
         Returns:
             ``{"<metric>": mean, ..., "episodes": [{"seed": s, "<metric>": v, ...}, ...]}``.
@@ -90,7 +94,7 @@ class Evaluator:
         try:
             for i in range(0, len(seeds), chunk):
                 batch = seeds[i : i + chunk]
-                results += self._run_batch(policy, batch, spec, bar, first=i)
+                results += self._run_batch(policy, batch, spec, bar, first=i, stop_on_done=stop_on_done)
         finally:
             bar.close()
         summary: dict[str, Any] = {}
@@ -100,7 +104,7 @@ class Evaluator:
         return summary
 
     def _run_batch(self, policy: BCPolicy, seeds: list[int], spec: Any, bar: Any,
-                   first: int = 0) -> list[dict[str, Any]]:
+                   first: int = 0, stop_on_done: bool = True) -> list[dict[str, Any]]:
         envs = self._pool(len(seeds))
         k = policy.config.history if policy.config.fusion != "none" else 1
         t = time.perf_counter
@@ -108,8 +112,9 @@ class Evaluator:
             t0 = t()
             env.reset(s)
             self.times.sim += t() - t0
+        state_oracle = self.backbone.inputs == "state"  # the observation is the embedding; nothing rendered
         goals: torch.Tensor | None = None
-        if spec.goal_image:  # one goal-image embedding per episode, put before the proprio
+        if spec.goal_image and not state_oracle:  # one goal-image embedding per episode, put before the proprio
             t0 = t()
             goal_frames = np.stack([env.goal_frame(self.camera) for env in envs])
             t1 = t()
@@ -118,41 +123,55 @@ class Evaluator:
             self.times.embed += t() - t1
         steps: list[list[StepResult]] = [[] for _ in seeds]
         history: torch.Tensor | None = None
-        filmed = [j for j in range(len(seeds)) if first + j < self.film]
+        filmed = [j for j in range(len(seeds)) if first + j < self.film and not state_oracle]
         reels: dict[int, list[np.ndarray]] = {j: [] for j in filmed}
+        alive = list(range(len(envs)))  # episodes still running (all, unless one says done)
         for step in range(spec.horizon):
+            if not alive:
+                break
+            live = [envs[j] for j in alive]
             t0 = t()
-            frames = np.stack([env.render(self.camera) for env in envs])
-            for j in filmed:
-                reels[j].append(frames[j])
-            t1 = t()
-            emb = self.backbone.embed(torch.from_numpy(frames).permute(0, 3, 1, 2))
+            if state_oracle:
+                t1 = t0
+                emb = torch.from_numpy(np.stack([env.observation() for env in live])).float()
+            else:
+                frames = np.stack([env.render(self.camera) for env in live])
+                for row, j in enumerate(alive):
+                    if j in reels:
+                        reels[j].append(frames[row])
+                t1 = t()
+                emb = self.backbone.embed(torch.from_numpy(frames).permute(0, 3, 1, 2))
             t2 = t()
             if history is None:
                 history = emb[:, None].repeat(1, k, 1)
             else:
-                history = torch.cat([history[:, 1:], emb[:, None]], dim=1)
-            proprio = (torch.from_numpy(np.stack([env.proprio() for env in envs])).float()
+                history[alive] = torch.cat([history[alive, 1:], emb[:, None]], dim=1)
+            proprio = (torch.from_numpy(np.stack([env.proprio() for env in live])).float()
                        if spec.proprio_dim else None)
             if goals is not None:
-                proprio = goals if proprio is None else torch.cat([goals, proprio], dim=1)
+                proprio = goals[alive] if proprio is None else torch.cat([goals[alive], proprio], dim=1)
             with torch.inference_mode():
-                actions = policy(history.to(self.device),
+                actions = policy(history[alive].to(self.device),
                                  proprio.to(self.device) if proprio is not None else None).cpu().numpy()
             t3 = t()
-            for j, env in enumerate(envs):
-                steps[j].append(env.step(actions[j]))
+            for row, (j, env) in enumerate(zip(alive, live)):
+                steps[j].append(env.step(actions[row]))
             t4 = t()
             self.times.render += t1 - t0
             self.times.embed += t2 - t1
             self.times.policy += t3 - t2
             self.times.sim += t4 - t3
-            bar.update(len(envs))
+            bar.update(len(live))
+            if stop_on_done:
+                ended = [j for j in alive if steps[j][-1].done]
+                if ended:
+                    bar.update(len(ended) * (spec.horizon - step - 1))
+                    alive = [j for j in alive if j not in ended]
         for j, reel in reels.items():
             self.films[first + j] = np.stack(reel)
         out = []
         for s, ep_steps in zip(seeds, steps):
-            metrics = self.suite.episode_metrics(ep_steps)
+            metrics = self.suite.episode_metrics(ep_steps, task=self.task)
             out.append({"seed": s, **{m: float(v) for m, v in metrics.items()},
-                        "return": float(sum(r.reward for r in ep_steps))})
+                        "return": float(sum(r.reward for r in ep_steps)), "steps": len(ep_steps)})
         return out

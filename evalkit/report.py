@@ -246,6 +246,10 @@ class Sample:
     required: int | None
     benchmark_id: str
     created: str
+    inputs: str = "pixels"  # "state": the state oracle, never in a table of vision backbones
+    expert: str | None = None  # who made the demos, its success rate on the demo attempts, and why it is low
+    expert_rate: float | None = None
+    expert_note: str | None = None
 
 
 def _highest_evaluation(record: dict[str, Any]) -> dict[str, Any]:
@@ -304,6 +308,9 @@ def load_samples(opts: ReportOptions) -> tuple[list[Sample], list[str]]:
             highest=float(_highest_evaluation(r)[metric]) * _scale(metric),
             final=float(r["final"][metric]) * _scale(metric),
             metric=metric, required=required_seeds(r), benchmark_id=r["benchmark_id"], created=r.get("created", ""),
+            inputs=r["backbone"].get("inputs", "pixels"),
+            expert=(r.get("demos") or {}).get("expert"), expert_rate=(r.get("demos") or {}).get("expert_success_rate"),
+            expert_note=(r.get("demos") or {}).get("expert_note"),
         )
         k = (s.group, s.suite, s.task, s.camera, s.backbone, s.seed, s.metric)
         if k in latest:
@@ -453,6 +460,21 @@ def _long(table: str, row: str, column: str, source: str, cell: Cell | None = No
             "n": None, "seeds_required": None, "marks": "", "note": ""}
 
 
+EXPERT_BAR = 0.9
+"""Tasks whose demos came from an expert below this success rate get a footnote under every table."""
+
+
+def expert_notes(samples: list[Sample]) -> list[str]:
+    """One footnote per task whose expert succeeded on fewer than 90% of its demo attempts."""
+    seen: dict[tuple, Sample] = {}
+    for s in samples:
+        if s.expert_rate is not None and s.expert_rate < EXPERT_BAR:
+            seen.setdefault((s.suite, s.task, s.expert), s)
+    return [f"{suite}/{task}: its demos come from an expert ({expert}) that succeeded on "
+            f"{100 * s.expert_rate:.0f}% of its demo attempts" + (f" ({s.expert_note})." if s.expert_note else ".")
+            for (suite, task, expert), s in sorted(seen.items(), key=lambda kv: tuple(map(str, kv[0])))]
+
+
 def _group_notes(group: tuple[str, str, str], samples: list[Sample], opts: ReportOptions) -> list[str]:
     cams = sorted({s.camera for s in samples})
     ids = sorted({s.benchmark_id for s in samples})
@@ -463,7 +485,7 @@ def _group_notes(group: tuple[str, str, str], samples: list[Sample], opts: Repor
                  if len(cams) > 1 else f"Camera: {cams[0]} (cameras={opts.cameras}; one camera, nothing combined).")
     notes.append(f"Mean ± {round(100 * opts.confidence)}% confidence interval over seeds (Student t), n seeds; "
                  f"{FEWER_SEEDS}: fewer seeds than the protocol asks for.")
-    return notes
+    return notes + expert_notes(samples)
 
 
 def per_task_tables(samples: list[Sample], opts: ReportOptions) -> list[Table]:
@@ -495,6 +517,8 @@ def per_task_tables(samples: list[Sample], opts: ReportOptions) -> list[Table]:
                 rows.append(row)
             title = (f"{which.capitalize()} {metric} per task ({'the best evaluation' if which == 'highest' else 'last evaluation'}), "
                      f"protocol {group[0]}")
+            if any(s.inputs == "state" for s in ss):
+                title += ": state oracle (the simulator's observation, no vision: a check of BC, not a backbone)"
             out.append(Table(name, title, header, rows, long, _group_notes(group, ss, opts), bars))
     return out
 
@@ -561,7 +585,8 @@ def paper_tables(samples: list[Sample], paper: list[PaperRow], opts: ReportOptio
         if wanted == "none" or (isinstance(wanted, list) and label not in wanted):
             continue
         suites = {p.suite for p in prs}
-        ours = [s for s in samples if _norm(s.suite) in {_norm(x) for x in suites}]
+        # the paper's tables compare vision backbones: the state oracle has its own tables only
+        ours = [s for s in samples if _norm(s.suite) in {_norm(x) for x in suites} and s.inputs == "pixels"]
         if not ours and wanted == "auto":
             continue
         by_proto: dict[tuple, list[Sample]] = defaultdict(list)
@@ -585,6 +610,7 @@ def paper_tables(samples: list[Sample], paper: list[PaperRow], opts: ReportOptio
                                f"{FEWER_SEEDS}: fewer seeds than the protocol asks for; {FEWER_TASKS}: mean over "
                                "fewer tasks than the suite has; Δ = ours − the method the backbone stands for "
                                "(map=<backbone>:<Method>).")
+                t.notes += expert_notes(ss)
             else:
                 t.notes.append("No records of ours for this table.")
             archs = sorted({p.arch for p in prs})

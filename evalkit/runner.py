@@ -18,7 +18,7 @@ import torch
 
 from evalkit.backbones.base import Backbone
 from evalkit.cache import EmbeddingCache
-from evalkit.config import ProtocolConfig, protocol_differences
+from evalkit.config import EvalPoint, ProtocolConfig, protocol_differences
 from evalkit.demos import DemoSet, ensure_demos, episode_frames
 from evalkit.envs.base import Suite
 from evalkit.errors import EvalkitError
@@ -31,8 +31,21 @@ from evalkit.train import BCDataset, train_bc
 log = logging.getLogger(__name__)
 
 
+def settings_hash(protocol: ProtocolConfig, policy: BCPolicyConfig | None) -> str:
+    """8 hex digits over every protocol and policy setting (name and description aside).
+
+    In the benchmark id, so a protocol whose values change (e.g. the paper schedule made exact)
+    gets another id, and its records are never averaged with those of the old values.
+    """
+    from evalkit.fileio import stable_hash
+
+    settings = {k: v for k, v in protocol.as_dict().items() if k not in ("name", "description")}
+    return stable_hash({"protocol": settings, "policy": policy.__dict__ if policy is not None else None}, 8)
+
+
 def benchmark_id(suite: Suite, camera: str, render: RenderSettings, protocol: ProtocolConfig,
-                 reference: ProtocolConfig | None, precision: str) -> str:
+                 reference: ProtocolConfig | None, precision: str, inputs: str = "pixels",
+                 policy: BCPolicyConfig | None = None) -> str:
     """The id under which numbers are comparable: simulator + assets, camera, render, protocol.
 
     :attr:`CellSpec.bench_id` adds who made the demos (``|demos=<expert name>`` or
@@ -47,8 +60,13 @@ def benchmark_id(suite: Suite, camera: str, render: RenderSettings, protocol: Pr
         diffs.pop("precision", None)
         if diffs:
             proto += "(" + ",".join(f"{k}={v}" for k, v in sorted(diffs.items())) + ")"
-    parts = [suite.benchmark_tag(), f"cam={camera}", f"render={suite.render_tag(render)}", f"protocol={proto}"]
-    if precision != "fp32":
+    rendered = inputs == "pixels"
+    parts = [suite.benchmark_tag(), f"cam={camera if rendered else 'none'}",
+             f"render={suite.render_tag(render) if rendered else 'none'}", f"protocol={proto}",
+             f"settings={settings_hash(protocol, policy)}"]
+    if not rendered:
+        parts.append(f"inputs={inputs}")  # the state oracle: not comparable with any vision backbone
+    elif precision != "fp32":
         parts.append(f"embed={precision}")
     return "|".join(parts)
 
@@ -91,7 +109,7 @@ class CellSpec:
     @property
     def bench_id(self) -> str:
         bid = benchmark_id(self.suite, self.camera, self.render, self.protocol, self.reference_protocol,
-                           self.backbone.precision)
+                           self.backbone.precision, self.backbone.inputs, self.policy)
         return f"{bid}|demos={self.demo_source}"
 
     def cell(self) -> dict[str, Any]:
@@ -103,6 +121,22 @@ class CellSpec:
             "policy": self.policy.__dict__, "protocol_settings": self.protocol.as_dict(),
             **({"demos_path": str(self.demos_path)} if self.demos_path else {}),
         }
+
+
+def demo_state_observations(spec: CellSpec, demos: DemoSet, times: dict[str, float]) -> list[np.ndarray]:
+    """Per-episode simulator observations ``[T, D]`` of the demos: the state oracle's embeddings.
+
+    Read from the stored states (:meth:`~evalkit.envs.base.TaskEnv.state_observations`); nothing
+    is rendered or cached (it costs about a simulator step per frame).
+    """
+    t0 = time.perf_counter()
+    env = spec.suite.make_env(spec.task, render=None)
+    try:
+        out = [env.state_observations(ep.seed, ep.states).astype(np.float32) for ep in demos.episodes]
+    finally:
+        env.close()
+    times["embed"] += time.perf_counter() - t0
+    return out
 
 
 def demo_embeddings(spec: CellSpec, demos: DemoSet, cache: EmbeddingCache, times: dict[str, float]) -> list[np.ndarray]:
@@ -206,7 +240,16 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
 
     t0 = time.perf_counter()
     cache = EmbeddingCache(progress=spec.progress)
-    if spec.demos_path:  # frames come from the file (e.g. R3M pickles), not from re-rendering
+    state_oracle = spec.backbone.inputs == "state"
+    if state_oracle and spec.demos_path:
+        raise EvalkitError("backbone=state reads the simulator states of evalkit's own demos; "
+                           "drop demos_path= (external demo files hold frames, not states)")
+    if state_oracle:  # the simulator's observation at every stored state; nothing rendered
+        demos = ensure_demos(suite, task, spec.protocol.demos, progress=spec.progress)
+        times["demos"] = time.perf_counter() - t0
+        embeddings = demo_state_observations(spec, demos, times)
+        goals = None  # the observation holds the goal where the task has one
+    elif spec.demos_path:  # frames come from the file (e.g. R3M pickles), not from re-rendering
         from evalkit.external_demos import external_embeddings
 
         demos = suite.load_external_demos(Path(spec.demos_path), task, spec.camera).head(spec.protocol.demos)
@@ -223,8 +266,9 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
     data = BCDataset.from_episodes(embeddings, [e.proprio for e in demos.episodes],
                                    [e.actions for e in demos.episodes], goals)
 
-    goal_dim = spec.backbone.embed_dim if task_spec.goal_image else 0  # policy input: [frames ++ goal ++ proprio]
-    policy = BCPolicy(spec.backbone.embed_dim, goal_dim + task_spec.proprio_dim, task_spec.action_dim,
+    embed_dim = int(data.embeddings.shape[1])  # the backbone's, or the task's observation size (state oracle)
+    goal_dim = 0 if goals is None else int(data.goals.shape[1])  # policy input: [frames ++ goal ++ proprio]
+    policy = BCPolicy(embed_dim, goal_dim + task_spec.proprio_dim, task_spec.action_dim,
                       spec.policy).to(spec.device)
     evaluator = Evaluator(suite, task, spec.camera, spec.render, spec.backbone,
                           num_envs=spec.num_envs or spec.protocol.eval.episodes, device=spec.device,
@@ -240,18 +284,21 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
     videos = (VideoKeeper(spec.results_dir / "videos" / run_name, suite.primary_metric, spec.protocol.train.unit,
                           int(spec.video.get("fps", 20))) if spec.video.get("enabled") else None)
 
-    def on_eval(unit: int, steps: int) -> None:
+    unit_name = spec.protocol.train.unit
+
+    def on_eval(point: EvalPoint) -> None:
         t = time.perf_counter()
-        seeds = spec.protocol.eval.episode_seeds(spec.seed, len(evaluations))
-        res = evaluator.evaluate(policy, seeds, label=f"{task} {spec.protocol.train.unit} {unit}")
-        res = {spec.protocol.train.unit: unit, "optimizer_steps": steps, **res}
+        unit = point.epochs if unit_name == "epoch" else point.steps
+        seeds = spec.protocol.eval.episode_seeds(spec.seed, point)
+        res = evaluator.evaluate(policy, seeds, label=f"{task} {unit_name} {unit}",
+                                 stop_on_done=spec.protocol.eval.stop_on_done)
+        res = {unit_name: unit, "epochs": point.epochs, "optimizer_steps": point.steps, **res}
         evaluations.append(res)
         times["rollout"] += time.perf_counter() - t
         scalars.scalars({f"eval/{m}": res[m] for m in suite.metrics}, unit)
         if videos is not None:
             videos.add(unit, res, evaluator.films)
-        log.info("%s %s %d: %s", task, spec.protocol.train.unit, unit,
-                 ", ".join(f"{m}={res[m]:.3f}" for m in suite.metrics))
+        log.info("%s %s %d: %s", task, unit_name, unit, ", ".join(f"{m}={res[m]:.3f}" for m in suite.metrics))
 
     try:
         t0 = time.perf_counter()
@@ -259,8 +306,8 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
                          progress=spec.progress)
         times["train"] = train["seconds"]
         if scalars.enabled:
-            for u, loss in enumerate(train["losses"], 1):
-                scalars.scalars({"train/loss": loss}, u)
+            for epoch, loss in enumerate(train["losses"], 1):
+                scalars.scalars({"train/loss": loss}, epoch)
         highest, final, best = summarise(evaluations, suite.metrics, suite.lower_is_better)
         scalars.scalars({**{f"highest/{m}": v for m, v in highest.items()},
                          **{f"final/{m}": v for m, v in final.items()}}, spec.protocol.train.length)
@@ -277,7 +324,8 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
         "final": final,
         "evaluations": evaluations,
         "backbone": {
-            "name": spec.backbone.name, "arch": spec.backbone.arch, "embed_dim": spec.backbone.embed_dim,
+            "name": spec.backbone.name, "arch": spec.backbone.arch, "embed_dim": embed_dim,
+            "inputs": spec.backbone.inputs,
             "weights_source": spec.backbone.weights.source, "weights_sha256": spec.backbone.weights.sha256,
             "weights_notes": spec.backbone.weights.notes, "preprocessing": spec.backbone.preprocessing.as_dict(),
             "precision": spec.backbone.precision, "precision_choice": spec.backbone.precision_choice,
@@ -288,11 +336,14 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
                                                 if spec.reference_protocol else {})},
         "policy": {"name": spec.policy_name, **spec.policy.__dict__, "input_dim": policy.input_dim},
         "render": {**spec.render.quality(), "backend": gl_backend()},
-        "demos": demos.summary(),
+        "demos": {**demos.summary(), "expert_note": suite.expert_note(task)},
         "training": {"loss_first": train["losses"][0] if train["losses"] else None,
                      "loss_last": train["losses"][-1] if train["losses"] else None,
                      "optimizer_steps": train["optimizer_steps"],
-                     "loss_at_evaluations": [train["losses"][e[spec.protocol.train.unit] - 1] for e in evaluations]},
+                     "epochs": train["epochs"],
+                     # the mean loss of the epoch before each evaluation (None: before training)
+                     "loss_at_evaluations": [train["losses"][e["epochs"] - 1] if e["epochs"] else None
+                                             for e in evaluations]},
         "embedding_cache": cache.stats.__dict__,
         **({"videos": video_files} if video_files else {}),
         "seconds": {**{k: round(v, 2) for k, v in times.items()}, "rollout_breakdown": evaluator.times.as_dict()},

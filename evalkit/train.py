@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from evalkit.config import TrainConfig
+from evalkit.config import EvalPoint, TrainConfig
 from evalkit.errors import EvalkitError
 from evalkit.policies.bc import BCPolicy, history_indices
 
@@ -74,48 +74,45 @@ def train_bc(
     data: BCDataset,
     cfg: TrainConfig,
     seed: int,
-    on_eval: Callable[[int, int], None],
+    on_eval: Callable[[EvalPoint], None],
     device: str = "cpu",
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Train ``policy`` by MSE on actions; call ``on_eval(unit, optimiser_steps)`` on the schedule.
+    """Train ``policy`` by MSE on actions; call ``on_eval(point)`` at each point of the plan.
 
-    With ``unit="epoch"`` each epoch is one shuffled pass in batches of ``batch_size`` (the
-    last batch may be smaller); with ``unit="step"`` batches are drawn by repeated shuffles.
+    Training runs whole epochs over the demos (:meth:`TrainConfig.plan`): a shuffled pass, or
+    ``floor(N / batch)`` minibatches drawn with replacement, per ``cfg.sampling``. The
+    evaluation before training (``eval_at_start``) runs with the untrained policy.
 
     Returns:
-        ``{"losses": [mean loss per unit], "seconds": training seconds (evaluations excluded)}``.
+        ``{"losses": [mean loss per epoch], "seconds": training seconds (evaluations excluded),
+        "optimizer_steps": n, "epochs": n}``.
     """
     gen = torch.Generator().manual_seed(seed)
     hist = history_indices(data.episode_ends, policy.config.history if policy.config.fusion != "none" else 1)
     emb, prop, act = data.embeddings.to(device), data.conditioning().to(device), data.actions.to(device)
     opt = make_optimizer(policy, cfg)
     n = len(data)
-    points = set(cfg.eval_points())
+    plan = cfg.plan(n)
+    due = {p.epochs: p for p in plan.evaluations}
     losses: list[float] = []
     steps = 0
     train_seconds = 0.0
-    order = torch.empty(0, dtype=torch.long)
-    cursor = 0
-    bar = tqdm(total=cfg.length, desc=f"train ({cfg.unit}s)", disable=not progress, leave=False)
+    if 0 in due:
+        on_eval(due[0])
+    bar = tqdm(total=plan.epochs, desc="train (epochs)", disable=not progress, leave=False)
     try:
-        for unit in range(1, cfg.length + 1):
+        for epoch in range(1, plan.epochs + 1):
             t0 = time.perf_counter()
             policy.train()
-            batches = math.ceil(n / cfg.batch_size) if cfg.unit == "epoch" else 1
-            if cfg.unit == "epoch":
-                order, cursor = torch.randperm(n, generator=gen), 0
+            if cfg.sampling == "shuffle":
+                order = torch.randperm(n, generator=gen)
+                batches = [order[i : i + cfg.batch_size] for i in range(0, n, cfg.batch_size)]
+                batches = [b for b in batches if len(b) > 1]  # BatchNorm1d cannot train on one sample
+            else:
+                batches = [torch.randint(0, n, (cfg.batch_size,), generator=gen) for _ in range(plan.batches_per_epoch)]
             total = 0.0
-            for _ in range(batches):
-                if cfg.unit == "step" and cursor >= len(order):
-                    order, cursor = torch.randperm(n, generator=gen), 0
-                idx = order[cursor : cursor + cfg.batch_size]
-                if cfg.unit == "step" and len(idx) < cfg.batch_size:
-                    order, cursor = torch.randperm(n, generator=gen), 0
-                    idx = order[: cfg.batch_size]
-                cursor += len(idx)
-                if len(idx) < 2:  # BatchNorm1d cannot train on a single sample
-                    continue
+            for idx in batches:
                 frames = emb[hist[idx].to(device)]
                 pred = policy(frames, prop[idx] if policy.proprio_dim else None)
                 loss = torch.nn.functional.mse_loss(pred, act[idx])
@@ -124,12 +121,15 @@ def train_bc(
                 opt.step()
                 steps += 1
                 total += loss.item()
-            losses.append(total / max(batches, 1))
+            losses.append(total / max(len(batches), 1))
             train_seconds += time.perf_counter() - t0
             bar.update(1)
-            bar.set_postfix(loss=f"{losses[-1]:.4f}")
-            if unit in points:
-                on_eval(unit, steps)
+            bar.set_postfix(loss=f"{losses[-1]:.4f}", steps=steps)
+            if epoch in due:
+                if not math.isfinite(losses[-1]):
+                    raise EvalkitError(f"training loss is {losses[-1]} at epoch {epoch} (step {steps}): the "
+                                       "embeddings, proprioception or actions hold non-finite values")
+                on_eval(due[epoch])
     finally:
         bar.close()
-    return {"losses": losses, "seconds": train_seconds, "optimizer_steps": steps}
+    return {"losses": losses, "seconds": train_seconds, "optimizer_steps": steps, "epochs": plan.epochs}

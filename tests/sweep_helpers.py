@@ -17,7 +17,7 @@ from typing import Any
 SHRUNK = [
     "backbone=tiny_test", "suite=metaworld", "task=button-press-topdown", "protocol=quick",
     "protocol.demos=1", "protocol.eval.episodes=1", "protocol.train.length=1", "protocol.train.eval_every=1",
-    "render.width=64", "render.height=64",
+    "protocol.train.eval_offset=0", "render.width=64", "render.height=64",
 ]
 
 

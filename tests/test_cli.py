@@ -13,7 +13,7 @@ import pytest
 SHRUNK = [
     "backbone=tiny_test", "suite=metaworld", "task=button-press-topdown", "protocol=quick",
     "protocol.demos=1", "protocol.eval.episodes=1", "protocol.train.length=2", "protocol.train.eval_every=1",
-    "render.width=64", "render.height=64",
+    "protocol.train.eval_offset=0", "render.width=64", "render.height=64",
 ]
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 from omegaconf import OmegaConf
 
 from evalkit.config import resolve_protocol
@@ -33,3 +34,59 @@ def test_trifinger_move_cube_trains_1000_epochs_in_paper():
     assert resolve_protocol(paper, suite, task="reach_cube").train.length == 100
     move = resolve_protocol(paper, suite, task="move_cube")
     assert (move.train.length, move.train.eval_every) == (1000, 25)
+
+
+def test_r3m_episode_seed_rule():
+    # r3meval: the evaluation after 0-based BC epoch e runs episodes (seed + e) + i, i < 50
+    from evalkit.config import EvalConfig, EvalPoint
+
+    rule = EvalConfig(episodes=50, seed_mode="epoch")
+    assert rule.episode_seeds(123, EvalPoint(epochs=26, steps=1014)) == [123 + 25 + i for i in range(50)]
+    # CortexBench: sample_paths(base_seed=seed) at every evaluation, episode i seeded seed + i
+    same = EvalConfig(episodes=25, seed_mode="same")
+    assert same.episode_seeds(12345, EvalPoint(6, 588)) == same.episode_seeds(12345, EvalPoint(100, 9800)) \
+        == list(range(12345, 12370))
+
+
+def _suite_cases():
+    from evalkit.envs import list_suites
+
+    for name in list_suites():
+        for protocol in ("paper", "quick"):
+            yield pytest.param(name, protocol, id=f"{name}-{protocol}")
+
+
+def _protocol_episode_seeds(suite_name: str, protocol_name: str) -> dict[int, set[int]]:
+    """For every seed of the protocol's seed list, the episode seeds of all its evaluations (all tasks)."""
+    from evalkit.envs import get_suite_class
+    from evalkit.sweep import protocol_seeds
+
+    suite_cfg = OmegaConf.load(CONF / "suite" / f"{suite_name}.yaml")
+    proto_cfg = OmegaConf.load(CONF / "protocol" / f"{protocol_name}.yaml")
+    suite = get_suite_class(suite_name)()
+    out: dict[int, set[int]] = {}
+    for seed in protocol_seeds(proto_cfg, suite_cfg):
+        episodes: set[int] = set()
+        for task in suite.tasks:
+            p = resolve_protocol(proto_cfg, suite_cfg, task=task)
+            n = p.demos * suite.task_spec(task).horizon  # evalkit's demos run the whole horizon
+            for point in p.train.plan(n).evaluations:
+                episodes.update(p.eval.episode_seeds(seed, point))
+        out[seed] = episodes
+    return out
+
+
+@pytest.mark.parametrize("suite_name, protocol_name", list(_suite_cases()))
+def test_no_two_seeds_of_a_protocol_share_an_evaluation_episode(suite_name, protocol_name):
+    # consecutive seeds with episodes seed + j (or seed + epoch + j) would share episodes, and the sweep's
+    # confidence interval would be too narrow: every suite's protocol seed lists are spaced apart
+    from evalkit.demos import DEMO_SEED_BASE
+
+    per_seed = _protocol_episode_seeds(suite_name, protocol_name)
+    seeds = sorted(per_seed)
+    assert len(seeds) >= 3
+    for i, a in enumerate(seeds):
+        for b in seeds[i + 1:]:
+            shared = per_seed[a] & per_seed[b]
+            assert not shared, f"{suite_name} {protocol_name}: seeds {a} and {b} share episodes {sorted(shared)[:5]}"
+        assert max(per_seed[a]) < DEMO_SEED_BASE  # never a demonstration's start

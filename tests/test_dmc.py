@@ -323,7 +323,7 @@ def test_cortexbench_pickle_loader_and_training(tmp_path: Path, monkeypatch: pyt
     policy = BCPolicy(backbone.embed_dim, 0, 6, BCPolicyConfig(hidden=[16, 16]))
     assert policy.input_dim == 3 * backbone.embed_dim
     out = train_bc(policy, data, TrainConfig(unit="epoch", length=2, batch_size=8, eval_every=0, eval_at_end=False),
-                   0, lambda unit, steps: None, device="cpu", progress=False)
+                   0, lambda point: None, device="cpu", progress=False)
     assert out["optimizer_steps"] == 6 and np.isfinite(out["losses"][-1])
 
 

@@ -22,13 +22,16 @@ KITCHEN = ("knob1_on", "light_on", "sdoor_open", "ldoor_open", "micro_open")
 
 def put(results: Path, suite: str, task: str, backbone: str, seed: int, highest: float, final: float,
         camera: str = "cam0", protocol: str = "paper", bench: str = "sim1", seeds: list[int] | None = None,
-        arch: str = "vit_small_patch16_224") -> None:
+        arch: str = "vit_small_patch16_224", inputs: str = "pixels", demos: dict | None = None) -> None:
     cell = {"suite": suite, "task": task, "camera": camera, "backbone": backbone, "protocol": protocol, "seed": seed}
+    bid = f"{suite}-{bench}|cam={camera}|render=256x256|protocol={protocol}"
+    if inputs == "state":
+        bid = f"{suite}-{bench}|cam=none|render=none|protocol={protocol}|inputs=state"
     rec = {
-        "cell": cell, "benchmark_id": f"{suite}-{bench}|cam={camera}|render=256x256|protocol={protocol}",
+        "cell": cell, "benchmark_id": bid,
         "primary_metric": "success", "highest": {"success": highest}, "final": {"success": final},
-        "evaluations": [], "backbone": {"name": backbone, "arch": arch, "weights_sha256": "0" * 64},
-        "policy": {"name": "r3m"},
+        "evaluations": [], "backbone": {"name": backbone, "arch": arch, "weights_sha256": "0" * 64, "inputs": inputs},
+        "policy": {"name": "r3m"}, **({"demos": demos} if demos else {}),
         "config": {"protocol": {"name": protocol, "seeds": seeds if seeds is not None else [0, 1, 2, 3]},
                    "suite": {"name": suite, "protocols": {}}},
     }
@@ -107,6 +110,50 @@ def test_camera_options_and_paper_layout(tmp_path):
     assert any("[left_cap2]" in r[1] for r in table(tables, "tasks", "highest")[0].rows)
     tex = to_latex(table(build_report(opts)[0], "paper_franka")[0])
     assert "\\begin{tabular}" in tex and "tobo\\_vit\\_s16" in tex and "$\\pm$" in tex
+
+
+def test_state_oracle_is_never_in_a_table_of_vision_backbones(tmp_path):
+    for seed in range(4):
+        for task in KITCHEN:
+            put(tmp_path, "franka_kitchen", task, "tobo_vit_s16", seed, 0.5, 0.4, camera="left_cap2")
+            put(tmp_path, "franka_kitchen", task, "state", seed, 0.9, 0.9, camera="none", arch="state-oracle",
+                inputs="state")
+    tables, _ = build_report(ReportOptions(results_dir=tmp_path, out=None, tables=["tab:franka"]))
+    (paper_t,) = table(tables, "paper_franka")
+    assert not any("state" in h for h in paper_t.header)  # the paper's table: vision backbones only
+    task_tables = [t for t in tables if t.name.startswith("tasks_")]
+    oracle = [t for t in task_tables if any(h == "state" for h in t.header)]
+    assert oracle and all(t.header[2:] == ["state"] and "state oracle" in t.title for t in oracle)
+    assert all("state" not in t.header for t in task_tables if t not in oracle)
+
+
+def test_a_task_whose_expert_is_below_the_bar_gets_a_footnote(tmp_path):
+    low = {"expert": "kitchen-dls-v5-plan2", "expert_success_rate": 0.7576, "expert_note": "out of reach"}
+    for seed in range(4):
+        for task in KITCHEN:
+            demos = low if task == "ldoor_open" else {"expert": "kitchen-dls-v5-plan2", "expert_success_rate": 1.0}
+            put(tmp_path, "franka_kitchen", task, "tobo_vit_s16", seed, 0.5, 0.4, camera="left_cap2", demos=demos)
+    tables, _ = build_report(ReportOptions(results_dir=tmp_path, out=None, tables=["tab:franka"]))
+    note = ("franka_kitchen/ldoor_open: its demos come from an expert (kitchen-dls-v5-plan2) that succeeded on 76% "
+            "of its demo attempts (out of reach).")
+    for t in [table(tables, "paper_franka")[0], *table(tables, "tasks", "highest")]:
+        assert note in t.notes and sum("its demos come from an expert" in n for n in t.notes) == 1
+
+
+def test_report_takes_highest_as_one_evaluation_of_old_records(tmp_path):
+    # a record written before "highest" named its evaluation took each metric's maximum on its own; the
+    # report picks the evaluation with the best primary metric and reads every metric from it
+    put(tmp_path, "trifinger", "reach_cube", "tobo_vit_s16", 0, 0.9, 0.4)
+    (path,) = (tmp_path / "runs").glob("*.json")
+    rec = json.loads(path.read_text())
+    rec.update(primary_metric="scaled_success", highest={"scaled_success": 0.526, "distance_cm": 8.91},
+               final={"scaled_success": 0.4, "distance_cm": 8.91},
+               evaluations=[{"scaled_success": 0.526, "distance_cm": 7.46},
+                            {"scaled_success": 0.4, "distance_cm": 8.91}])
+    path.write_text(json.dumps(rec))
+    tables, _ = build_report(ReportOptions(results_dir=tmp_path, out=None, tables="none", metric="distance_cm"))
+    (t,) = table(tables, "tasks", "highest")
+    assert t.rows[0][2].startswith("7.5 "), t.rows  # evaluation 0's 7.46 cm, not the worst one (8.91)
 
 
 def test_filters_and_cli_files(tmp_path, capsys):

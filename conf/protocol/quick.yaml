@@ -8,7 +8,8 @@ demos: 5
 render_size: 224          # render 224x224 directly: no Resize(256) + CenterCrop(224)
 crop_pct: 1.0             # no resize: the 224 render is the network input
 precision: auto           # bf16 where a start-up probe finds it faster here (AMX, AVX512-BF16, CUDA), else fp32
-seeds: [0, 1, 2]          # `seeds=protocol` sweeps these
+interpolation: null
+seeds: [0, 1000, 2000]    # `seeds=protocol` sweeps these; spaced so that no two share an evaluation episode
 train:
   unit: epoch
   length: 20
@@ -16,8 +17,12 @@ train:
   optimizer: adam
   lr: 1.0e-3
   weight_decay: 0.0
-  eval_every: 10
+  sampling: shuffle
+  eval_every: 10          # after 11 and 20 epochs (the paper's offset rule)
+  eval_offset: 1
+  eval_at_start: false
   eval_at_end: true
 eval:
   episodes: 5
   seed_mode: same
+  stop_on_done: true

@@ -7,10 +7,11 @@ policy: cortexbench     # BatchNorm1d + MLP (256, 256, 256) ReLU, 3-frame flare 
 protocols:
   paper:                # eai-vc Adroit_BC_config.yaml: 100 demos, 100 epochs, eval every 5 with 25 episodes
     demos: 100
-    seeds: [0, 1, 2, 3, 4]  # the paper's 5 seeds for CortexBench (`seeds=protocol`)
+    # seeds: conf/protocol/paper.yaml's five (RSP's Adroit script runs seeds 1-5, whose evaluation
+    # episodes seed + j overlap: 24 of 25 shared between consecutive seeds; see docs/protocols.md)
     eval:
       episodes: 25
-  quick:                # CPU minutes: 5 demos, 5 episodes, 20 epochs (evaluations at 10 and 20)
+  quick:                # CPU minutes: 5 demos, 5 episodes, 20 epochs (evaluations at 11 and 20)
     demos: 5
     eval:
       episodes: 5

@@ -7,10 +7,10 @@ policy: cortexbench     # BatchNorm1d + MLP (256, 256, 256) ReLU, 3-frame flare 
 protocols:
   paper:                # eai-vc DMC_BC_config.yaml: 100 demos, 100 epochs, eval every 5 with 10 episodes
     demos: 100
-    seeds: [0, 1, 2, 3, 4]  # the paper's 5 seeds for CortexBench (`seeds=protocol`)
+    # seeds: conf/protocol/paper.yaml's five, RSP's DMC script's run seeds
     eval:
       episodes: 10
-  quick:                # CPU minutes: 3 demos and 3 episodes of 1000 steps, 10 epochs (evaluations at 5 and 10)
+  quick:                # CPU minutes: 3 demos and 3 episodes of 1000 steps, 10 epochs (evaluations at 6 and 10)
     demos: 3
     train:
       length: 10

@@ -2,19 +2,23 @@
 # facts live in evalkit/envs/trifinger.py; this file holds the suite's values for each protocol
 # (they override conf/protocol/*.yaml).
 name: trifinger
-policy: trifinger      # MLP (2000, 2000) ReLU, no batch norm
+policy: trifinger      # MLP (2000, 2000) ReLU, no batch norm, the embedding fed straight in (rep_to_policy=none)
 protocols:
-  paper:               # trifinger_vc bc_default.yaml + task/reach_cube.yaml
+  paper:               # trifinger_vc bc_default.yaml + task/reach_cube.yaml, as RSP's run_train.sh calls it
     demos: 100         # the 100 train demos; evaluation: 25 episodes (CortexBench: the 25 test demos)
-    render_size: 270   # the TriFinger cameras' image size; the backbone transform does Resize(256) + CenterCrop(224)
+    render_size: 270   # the TriFinger cameras' image size; vit_transforms: Resize(256, bicubic) + CenterCrop(224)
+    interpolation: bicubic
     train:
       unit: epoch
-      length: 100      # reach_cube: n_outer_iter 100, rollouts every 5 epochs
+      length: 100      # reach_cube: n_outer_iter 100, rollouts every 5 epochs ...
       eval_every: 5
+      eval_offset: 0   # `(outer_i + 1) % 5 == 0`: after 5, 10, ..., 100 epochs
+      eval_at_start: true  # ... and one before training, which counts in the maximum (bc_finetune.py)
       batch_size: 32
       optimizer: adamw
       lr: 1.0e-4
       weight_decay: 0.0
+      sampling: shuffle
     eval:
       episodes: 25
       seed_mode: same
@@ -29,6 +33,8 @@ protocols:
       unit: epoch
       length: 100
       eval_every: 50
+      eval_offset: 0
+      eval_at_start: true
       batch_size: 32
       optimizer: adamw
       lr: 1.0e-4

@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 import torch.nn.functional as F
@@ -111,6 +111,10 @@ class Backbone(torch.nn.Module):
         precision: ``"fp32"`` or ``"bf16"`` (bf16 autocast; recorded, part of cache keys).
         batch_size: Frames per forward pass in :meth:`embed`.
     """
+
+    inputs: ClassVar[str] = "pixels"
+    """What the backbone reads: ``pixels`` (rendered frames), or ``state`` (the state oracle,
+    :mod:`evalkit.backbones.state`: the environment's observation, nothing rendered)."""
 
     def __init__(
         self,

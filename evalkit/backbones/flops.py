@@ -108,7 +108,7 @@ def measure(name: str) -> BackboneFigures:
     entry = backbone_entry(name)
     model = build_on_meta(name)
     size = model.preprocessing.input_size
-    macs = count_macs(model, size)
+    macs = count_macs(model, size) if model.inputs == "pixels" else 0  # the state oracle runs no network
     params = sum(p.numel() for p in model.parameters())
     spec = entry.spec
     if spec is not None and spec.published is not None:
@@ -166,5 +166,5 @@ def backbone_table(names: list[str] | None = None) -> list[str]:
             lines.append(f"{r:<{width}}  (could not be built; see the warning)")
             continue
         lines.append(f"{r.name:<{width}}  {r.arch:<{archw}}  {format_params(r.params):>7}  {format_gmacs(r.gmacs):>7}  "
-                     f"{r.embed_dim:>4}  {r.input_size:>5}  {r.present:<5}  {r.weights}")
+                     f"{r.embed_dim or 'obs':>4}  {r.input_size:>5}  {r.present:<5}  {r.weights}")
     return lines

@@ -4,7 +4,7 @@ All five training codebases descend from facebookresearch/mae and save
 ``{'model': state_dict, 'optimizer', 'epoch', 'scaler', 'args'}`` (``args`` an
 ``argparse.Namespace``), with the encoder under timm's key names next to the pretraining
 decoder. The filter takes ``model``, strips ``module.``, and drops the method's
-non-encoder keys (PROTOCOL.md, "Backbone checkpoints"): ``mask_token`` and ``decoder_*``
+non-encoder keys (docs/adding-a-backbone.md, "File layouts the built-in zoo reads"): ``mask_token`` and ``decoder_*``
 for all, plus ``to_prior*`` / ``to_posterior*`` for RSP's stochastic prior/posterior nets.
 
 Names: ``<method>`` is the paper's default ViT-S/16 at 224; ``<method>_vit_b16`` and

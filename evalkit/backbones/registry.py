@@ -26,6 +26,7 @@ _BUILTIN_MODULES = (
     "evalkit.backbones.contrastive",
     "evalkit.backbones.robot_models",
     "evalkit.backbones.vlm",
+    "evalkit.backbones.state",
 )
 
 
@@ -133,7 +134,7 @@ def create_backbone(name: str, weights: str | None = None, device: str | None = 
         except ValueError as exc:
             raise EvalkitError(f"backbone.precision: {exc}") from None
     model = entry.factory(weights=weights, **overrides)
-    if probe is not None:
+    if probe is not None and model.inputs == "pixels":
         model.precision_choice = {"requested": requested, "probe": probe}
     if device is not None:
         model = model.to(device)
