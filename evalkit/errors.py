@@ -34,3 +34,37 @@ class GLBackendError(EvalkitError, RuntimeError):
 
 class CheckpointError(EvalkitError, ValueError):
     """A weights file that is missing, unsafe, or does not match the architecture."""
+
+
+class UsageError(EvalkitError, ValueError):
+    """A command line that cannot start: a missing required key, a misplaced argument."""
+
+
+class UnknownKeyError(UsageError, KeyError):
+    """A configuration key that does not exist (a misspelling), with the closest valid key."""
+
+    def __init__(self, key: str, suggestion: str | None = None, valid: list[str] | tuple[str, ...] = (),
+                 detail: str | None = None):
+        self.key, self.suggestion, self.valid = key, suggestion, list(valid)
+        if suggestion:
+            msg = f"unknown key '{key}' (did you mean '{suggestion}'?)"
+        elif valid:
+            msg = f"unknown key '{key}'; valid keys there: {', '.join(self.valid)}"
+        else:
+            msg = f"unknown key '{key}'"
+        super().__init__(f"{msg}; {detail}" if detail else msg)
+
+    def __str__(self) -> str:  # KeyError would add quotes
+        return self.args[0]
+
+
+class ValueRangeError(UsageError):
+    """A configuration value of the wrong type or outside its valid range; names the key and the range."""
+
+    def __init__(self, key: str, value: object, valid: str):
+        self.key, self.value, self.valid = key, value, valid
+        super().__init__(f"{key} must be {valid}, got {value!r}")
+
+
+class NonFiniteError(EvalkitError, ValueError):
+    """NaN or inf where a finite number is needed (an embedding, a loss, an action); the message names where."""

@@ -14,11 +14,11 @@ seed its own protocol does not list (:func:`seed_skipped`).
 
 from __future__ import annotations
 
-import contextlib
 import fcntl
 import importlib.util
 import logging
 import os
+import stat
 import time
 from pathlib import Path
 from typing import Any, Iterable
@@ -162,37 +162,82 @@ def apply_launcher_settings(cfg: Any) -> None:
         torch.set_num_threads(int(threads))
 
 
-def clean_stale_tmp(roots: Iterable[str | os.PathLike], min_age_s: float = STALE_TMP_AGE_S) -> list[Path]:
-    """Remove temporary files (``.<name>.*.tmp``) that no live writer holds.
+def _pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists on this host (``True`` when that cannot be told)."""
+    if pid <= 0:
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # PermissionError: it exists, as another user's process
+        return True
+    return True
 
-    A writer (:func:`evalkit.fileio.atomic_write_bytes`) holds an ``flock`` on its temporary
-    file until the rename, and the kernel drops the lock when the writer dies, so a file
-    that can be locked here belongs to a killed process. Files younger than ``min_age_s``
-    are left alone (the writer locks the file right after creating it).
+
+def clean_stale_tmp(roots: Iterable[str | os.PathLike], min_age_s: float = STALE_TMP_AGE_S) -> list[Path]:
+    """Remove the temporary files of evalkit writers that are gone.
+
+    Only files evalkit itself names (``.evalkit-tmp-<pid>@<host>+<random>+<target>.tmp``,
+    see :func:`evalkit.fileio.open_tmp`) are candidates; any other file (a user's
+    ``.thesis.tmp``) is never touched. A candidate is removed only when its writer is
+    provably gone: no process with its pid is alive on this host (for a file written on
+    another host, sharing the folder: that it is not locked), and in every case it can be
+    ``flock``-ed here (a writer holds its lock until the rename; the kernel drops it when
+    the writer dies) and it is older than ``min_age_s``. Symlinks are not followed.
 
     Returns:
         The files removed.
     """
+    from evalkit.fileio import TMP_PREFIX, host_tag, tmp_owner
+
     removed: list[Path] = []
     now = time.time()
+    host = host_tag()
     for root in roots:
         root = Path(root)
         if not root.is_dir():
             continue
-        for path in root.rglob(".*.tmp"):
-            try:
-                if now - path.stat().st_mtime < min_age_s:
+        for folder, _dirs, files in os.walk(root):  # followlinks=False: stay inside the root
+            for name in files:
+                if not name.startswith(TMP_PREFIX):
                     continue
-                with open(path, "rb") as f:
-                    try:
-                        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-                    except OSError:
-                        continue  # a live writer holds it
-                    with contextlib.suppress(FileNotFoundError):
-                        path.unlink()
+                owner = tmp_owner(name)
+                if owner is None:
+                    continue
+                pid, writer_host = owner
+                if writer_host == host and _pid_alive(pid):
+                    continue  # its writer may still be running
+                path = Path(folder) / name
+                if _remove_if_unlocked(path, now, min_age_s):
                     removed.append(path)
-            except FileNotFoundError:
-                continue
     if removed:
-        log.info("removed %d temporary file(s) left by a killed run", len(removed))
+        log.info("removed %d temporary file(s) left by a killed evalkit run", len(removed))
     return removed
+
+
+def _remove_if_unlocked(path: Path, now: float, min_age_s: float) -> bool:
+    try:
+        st = path.lstat()
+        if not stat.S_ISREG(st.st_mode) or now - st.st_mtime < min_age_s:
+            return False
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError:
+        return False
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return False  # a live writer holds it
+        if os.fstat(fd).st_ino != st.st_ino:
+            return False
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            return False
+        except OSError as exc:  # a read-only cache: nothing to clean there
+            log.debug("cannot remove %s: %s", path, exc)
+            return False
+        return True
+    finally:
+        os.close(fd)

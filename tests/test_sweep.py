@@ -27,10 +27,11 @@ def test_seeds_protocol_expands_to_the_protocols_list():
 
     _register_configs()
     argv = expand_seeds(["backbone=tiny_test", "protocol=paper", "seeds=protocol"])
-    assert argv[0] == "-m" and _seed_arg(argv) == "seed=0,1,2,3,4"  # CortexBench: 5 seeds
+    assert argv[0] == "-m" and _seed_arg(argv) == "seed=12345,23451,34512,45123,51234"  # CortexBench: RSP's 5
     assert "seeds=protocol" in argv  # kept: each job checks its own protocol's list
-    assert _seed_arg(expand_seeds(["-m", "protocol=quick", "seeds=protocol"])) == "seed=0,1,2"
-    assert _seed_arg(expand_seeds(["protocol=paper,quick", "seeds=protocol"])) == "seed=0,1,2,3,4"
+    assert _seed_arg(expand_seeds(["-m", "protocol=quick", "seeds=protocol"])) == "seed=0,1000,2000"
+    assert _seed_arg(expand_seeds(["protocol=paper,quick", "seeds=protocol"])) == \
+        "seed=12345,23451,34512,45123,51234,0,1000,2000"  # the union; each job skips the other protocol's
     assert _seed_arg(expand_seeds(["seeds=protocol", "protocol.seeds=[7,8]"])) == "seed=7,8"
     assert expand_seeds(["backbone=tiny_test"]) == ["backbone=tiny_test"]
     with pytest.raises(EvalkitError, match="either seeds=protocol or seed="):
@@ -58,10 +59,16 @@ def test_suite_section_seeds_win_and_other_seeds_are_skipped():
 
 def test_clean_stale_tmp_removes_only_orphans(tmp_path):
     import fcntl
+    import subprocess
+    import sys
 
-    orphan = tmp_path / "runs" / ".a.json.abc.tmp"
-    held = tmp_path / "deep" / "er" / ".b.npy.def.tmp"
-    young = tmp_path / ".c.npy.ghi.tmp"
+    from evalkit.fileio import host_tag
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()  # a writer that has exited: its pid is free
+    orphan = tmp_path / "runs" / f".evalkit-tmp-{gone.pid}@{host_tag()}+abc+a.json.tmp"
+    held = tmp_path / "deep" / "er" / ".evalkit-tmp-1@other-host+def+b.npy.tmp"
+    young = tmp_path / f".evalkit-tmp-{gone.pid}@{host_tag()}+ghi+c.npy.tmp"
     for p in (orphan, held, young):
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_bytes(b"partial")

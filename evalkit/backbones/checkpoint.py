@@ -14,6 +14,7 @@ import logging
 import os
 import pickle
 import re
+import warnings
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
@@ -29,27 +30,53 @@ SAFE_GLOBALS: list[Any] = [argparse.Namespace]
 Filter = Callable[[Any], dict[str, torch.Tensor]]
 
 
+_TORCH_LEGACY_MAGIC = b"\x8a\x0a\x6c\xfc\x9c\x46\xf9\x20\x6a\xa8\x50\x19"
+"""A legacy (pre-zip) ``torch.save`` file begins with a pickle of this magic number (0x1950a86a20f9469cfc6c)."""
+
+
 def read_checkpoint(path: str | os.PathLike) -> Any:
     """Read a ``.pth``/``.pt``/``.bin`` (weights-only unpickling) or safetensors file.
 
     Safetensors files are recognised by their header, whatever their suffix. Unpickling
-    allows only :data:`SAFE_GLOBALS` besides tensors and containers.
+    allows only :data:`SAFE_GLOBALS` besides tensors and containers; a plain Python pickle
+    (not written by ``torch.save``) is refused without being unpickled.
 
     Raises:
-        CheckpointError: the file is missing, unreadable, or needs arbitrary unpickling.
+        CheckpointError: the file is missing, empty, not a checkpoint, unreadable, or needs
+            arbitrary unpickling; always one line with the reason.
     """
     path = Path(path).expanduser()
     if not path.is_file():
         raise CheckpointError(f"weights file not found: {path}")
-    if path.suffix == ".safetensors" or _looks_like_safetensors(path):
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(32)
+    except OSError as exc:
+        raise CheckpointError(f"cannot read weights file {path}: {exc.strerror or exc}") from exc
+    if size == 0:
+        raise CheckpointError(f"cannot read weights file {path}: the file is empty (0 bytes; "
+                              f"an interrupted download or copy?)")
+    if path.suffix == ".safetensors" or _looks_like_safetensors(head, size):
         from safetensors.torch import load_file
 
         try:
             return load_file(str(path))
         except Exception as exc:  # SafetensorError, a truncated header, ...
-            raise CheckpointError(f"cannot read safetensors file {path}: {exc}") from exc
+            raise CheckpointError(f"cannot read safetensors file {path}: {_first_line(exc)}") from exc
+    if not (head.startswith(b"PK\x03\x04") or (head[:1] == b"\x80" and _TORCH_LEGACY_MAGIC in head)):
+        if head[:1] == b"\x80":  # a pickle protocol marker, without torch's magic number
+            raise CheckpointError(
+                f"refusing to load {path}: it is a plain Python pickle, not a torch.save or safetensors "
+                f"file, and reading it needs arbitrary unpickling, which could run code; nothing in it "
+                f"was run; re-save it with torch.save(state_dict) or as safetensors")
+        raise CheckpointError(
+            f"cannot read weights file {path}: not a PyTorch checkpoint (torch.save) or safetensors "
+            f"file; it begins with {head[:16]!r}")
     try:
-        with torch.serialization.safe_globals(SAFE_GLOBALS):
+        with warnings.catch_warnings(), torch.serialization.safe_globals(SAFE_GLOBALS):
+            # torch warns about pickle protocols it "might not support"; the outcome is what counts
+            warnings.filterwarnings("ignore", category=UserWarning, module=r"torch(\.|$)")
             return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         raise CheckpointError(
@@ -59,31 +86,54 @@ def read_checkpoint(path: str | os.PathLike) -> Any:
             f"re-save it as a plain state dict or safetensors"
         ) from exc
     except Exception as exc:
-        raise CheckpointError(f"cannot read weights file {path}: {exc}") from exc
+        raise CheckpointError(f"cannot read weights file {path}: {_read_problem(exc)}") from exc
+
+
+def _first_line(exc: BaseException) -> str:
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+    line = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
+    return line[:200] or type(exc).__name__
+
+
+def _read_problem(exc: BaseException) -> str:
+    """Why ``torch.load`` failed, in a few words: torch's own text where it says something."""
+    if isinstance(exc, EOFError):
+        return "the file ends too early (truncated?)"
+    if isinstance(exc, (KeyError, IndexError, AttributeError, TypeError)) or not str(exc).strip():
+        detail = str(exc).strip()
+        return (f"the file is damaged or not a checkpoint ({type(exc).__name__}"
+                f"{': ' + detail[:80] if detail else ''} while unpickling)")
+    line = _first_line(exc).split(". ")[0].rstrip(".")  # torch's first sentence; the rest is advice
+    if "PytorchStreamReader" in line or "zip archive" in line:
+        return f"the zip archive is truncated or damaged ({line})"
+    return line
 
 
 def _unpickling_problem(message: str) -> str:
     """The part of torch's weights-only refusal that names what the file needs."""
+    message = re.sub(r"\x1b\[[0-9;]*m", "", message)
     m = re.search(r"GLOBAL ([\w.]+)", message)
     if m:
         return f"it needs the global {m.group(1)}"
-    line = next((ln.strip() for ln in message.splitlines() if "WeightsUnpickler error" in ln), "")
-    line = line.replace("WeightsUnpickler error:", "").strip() or message.strip().splitlines()[0]
-    return re.sub(r"\x1b\[[0-9;]*m", "", line)[:200]
+    m = re.search(r"Unsupported operand (\d+)", message)
+    if m:
+        return f"it uses pickle opcode {m.group(1)}, which weights-only loading does not allow"
+    _, _, rest = message.partition("WeightsUnpickler error:")
+    rest = rest.split("Check the documentation")[0]
+    line = next((ln.strip() for ln in rest.splitlines() if ln.strip()), "")
+    return line[:200] or "the weights-only unpickler refused it"
 
 
 def _qualname(obj: Any) -> str:
     return f"{obj.__module__}.{obj.__qualname__}"
 
 
-def _looks_like_safetensors(path: Path) -> bool:
+def _looks_like_safetensors(head: bytes, size: int) -> bool:
     """A safetensors file whatever its name: an 8-byte little-endian header length, then JSON."""
-    with open(path, "rb") as f:
-        head = f.read(9)
     if len(head) < 9 or head[:2] == b"PK":  # PK: torch.save's zip archive
         return False
     n = int.from_bytes(head[:8], "little")
-    return head[8:9] == b"{" and 0 < n < path.stat().st_size
+    return head[8:9] == b"{" and 0 < n < size
 
 
 def strip_prefixes(state_dict: dict[str, torch.Tensor], prefixes: Iterable[str]) -> dict[str, torch.Tensor]:

@@ -17,7 +17,7 @@ import contextlib
 import hashlib
 import logging
 import os
-import tempfile
+import re
 import urllib.error
 import urllib.parse
 import urllib.request
@@ -26,7 +26,7 @@ from pathlib import Path
 
 from evalkit import paths
 from evalkit.errors import CheckpointError
-from evalkit.fileio import sha256_file
+from evalkit.fileio import WriteError, atomic_write_bytes, open_tmp, sha256_file, write_error
 
 log = logging.getLogger(__name__)
 
@@ -78,19 +78,42 @@ def is_remote(uri: str) -> bool:
     return uri.startswith(("https://", "http://", "hf://"))
 
 
+_HF_NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]{0,95}$")
+_HF_REV = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._+/-]{0,199}$")
+
+
 def parse_hf(uri: str) -> tuple[str, str, str]:
     """``hf://owner/name[@rev]/path/to/file`` -> ``(repo, revision, path)``.
 
+    Owner and name are checked against the hub's rules (letters, digits, ``-``, ``_``,
+    ``.``; no ``..``), the revision is a branch, tag or commit (``/`` allowed, ``..`` not),
+    and no component of the file path may be ``..``: nothing a URI says can lead outside
+    ``$EVALKIT_HOME/weights``.
+
     Raises:
-        CheckpointError: the URI does not name a repository and a file.
+        CheckpointError: the URI does not name a repository and a file, or names them
+            with characters or ``..`` components the hub does not allow.
     """
     rest = uri[len("hf://"):]
     parts = rest.split("/")
     if len(parts) < 3 or not all(parts):
-        raise CheckpointError(f"bad weights URI '{uri}': expected hf://<owner>/<name>/<file>")
-    owner, name, file = parts[0], parts[1], "/".join(parts[2:])
-    name, _, rev = name.partition("@")
-    return f"{owner}/{name}", rev or "main", file
+        raise CheckpointError(f"bad weights URI '{uri}': expected hf://<owner>/<name>[@<revision>]/<file>")
+    owner, name = parts[0], parts[1]
+    name, at, rev = name.partition("@")
+    file_parts = parts[2:]
+    if at and not rev:
+        raise CheckpointError(f"bad weights URI '{uri}': empty revision after '@'")
+    for label, value in (("owner", owner), ("repository name", name)):
+        if not _HF_NAME.match(value) or ".." in value:
+            raise CheckpointError(f"bad weights URI '{uri}': {label} '{value}' is not a hub name "
+                                  f"(letters, digits, '-', '_', '.'; no '..')")
+    rev = rev or "main"
+    if not _HF_REV.match(rev) or ".." in rev or "//" in rev or rev.endswith("/"):
+        raise CheckpointError(f"bad weights URI '{uri}': revision '{rev}' is not a branch, tag or commit")
+    if any(p in (".", "..") for p in file_parts) or any("\x00" in p or "\\" in p for p in file_parts):
+        raise CheckpointError(f"bad weights URI '{uri}': the file path may not hold '.' or '..' components "
+                              f"(it must stay inside the repository)")
+    return f"{owner}/{name}", rev, "/".join(file_parts)
 
 
 def download_url(uri: str) -> str:
@@ -105,18 +128,33 @@ def download_url(uri: str) -> str:
 def local_path(uri: str) -> Path:
     """Where the download of ``uri`` lives under ``$EVALKIT_HOME/weights``.
 
-    ``hf://o/n@rev/f`` -> ``weights/hf/o/n/rev/f``; ``https://host/a/b.pth`` -> ``weights/url/host/a/b.pth``.
+    ``hf://o/n@rev/f`` -> ``weights/hf/o/n/rev/f``; ``https://host/a/b.pth`` -> ``weights/url/host/a/b.pth``
+    (``.`` and ``..`` segments of a URL's path are dropped; user and password are not part
+    of the path). The result always lies inside ``weights/`` (:func:`evalkit.paths.inside`).
+
+    Raises:
+        CheckpointError: the URI names no file, or a path that would lead outside ``weights/``.
     """
-    if uri.startswith("hf://"):
-        repo, rev, file = parse_hf(uri)
-        rel = Path("hf", *repo.split("/"), rev, *file.split("/"))
-    else:
+    root = weights_dir()
+    try:
+        if uri.startswith("hf://"):
+            repo, rev, file = parse_hf(uri)
+            return paths.inside(root, "hf", *repo.split("/"), *rev.split("/"), *file.split("/"),
+                                what="weights file")
         u = urllib.parse.urlparse(uri)
         parts = [p for p in u.path.split("/") if p not in ("", ".", "..")]
         if not parts:
             raise CheckpointError(f"weights URL '{uri}' names no file")
-        rel = Path("url", u.netloc.replace(":", "_"), *parts)
-    return weights_dir() / rel
+        try:
+            host, port = u.hostname, u.port
+        except ValueError as exc:  # a port that is not a number
+            raise CheckpointError(f"bad weights URL '{uri}': {exc}") from exc
+        if not host or not re.match(r"^[A-Za-z0-9._\[\]:-]+$", host) or host.strip(".") == "":
+            raise CheckpointError(f"bad weights URL '{uri}': no valid host name")
+        netloc = host.replace(":", "_") + (f"_{port}" if port else "")
+        return paths.inside(root, "url", netloc, *parts, what="weights file")
+    except paths.PathEscapeError as exc:
+        raise CheckpointError(f"bad weights URI '{uri}': {exc}") from exc
 
 
 def is_present(uri: str) -> bool:
@@ -180,7 +218,7 @@ def _check_sha(path: Path, digest: str, expected: str | None, spec: str) -> None
 
 
 def _unreachable(spec: str, url: str, dest: Path, homepage: str, why: str) -> CheckpointError:
-    where = f" (release page: {homepage})" if homepage else ""
+    where = f" (the backbone's weights are released at {homepage})" if homepage else ""
     return CheckpointError(
         f"cannot download weights file '{Path(dest).name}' from {url}: {why}. "
         f"Get it by hand from {url}{where}, put it at {dest}, "
@@ -198,33 +236,50 @@ def _download(spec: str, dest: Path, sha256: str | None, homepage: str) -> str:
     token = os.environ.get("HF_TOKEN")
     if spec.startswith("hf://") and token:
         headers["Authorization"] = f"Bearer {token}"
-    dest.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = open_tmp(dest.parent, dest.name)  # evalkit's name: clean_stale_tmp removes it if killed
+    except OSError as exc:
+        raise write_error(dest, exc) from exc
     log.info("downloading %s -> %s", url, dest)
     h = hashlib.sha256()
-    fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=f".{dest.name}.", suffix=".part")
     try:
-        try:
-            req = urllib.request.Request(url, headers=headers)
-            with urllib.request.urlopen(req, timeout=DOWNLOAD_TIMEOUT_S) as resp, os.fdopen(fd, "wb") as f:
-                while block := resp.read(_CHUNK):
-                    h.update(block)
-                    f.write(block)
-        except urllib.error.HTTPError as exc:
-            raise _unreachable(spec, url, dest, homepage, f"HTTP {exc.code} {exc.reason}") from exc
-        except (urllib.error.URLError, OSError, TimeoutError) as exc:
-            reason = getattr(exc, "reason", exc)
-            raise _unreachable(spec, url, dest, homepage, f"unreachable ({reason})") from exc
-        digest = h.hexdigest()
-        if sha256 and not sha_matches(digest, sha256):
-            raise CheckpointError(
-                f"downloaded {url} has sha256 {digest}, but the published file has {sha256}; "
-                f"nothing was kept (a partial or tampered download?)"
-            )
-        os.replace(tmp, dest)
+        with os.fdopen(fd, "wb") as f:
+            try:
+                req = urllib.request.Request(url, headers=headers)
+                with urllib.request.urlopen(req, timeout=DOWNLOAD_TIMEOUT_S) as resp:
+                    while block := resp.read(_CHUNK):
+                        h.update(block)
+                        try:
+                            f.write(block)
+                        except OSError as exc:  # the disk, not the network
+                            raise write_error(dest, exc) from exc
+                    try:
+                        f.flush()
+                        os.fsync(f.fileno())
+                    except OSError as exc:
+                        raise write_error(dest, exc) from exc
+            except WriteError:
+                raise
+            except urllib.error.HTTPError as exc:
+                raise _unreachable(spec, url, dest, homepage, f"HTTP {exc.code} {exc.reason}") from exc
+            except (urllib.error.URLError, OSError, TimeoutError) as exc:
+                reason = getattr(exc, "reason", exc)
+                raise _unreachable(spec, url, dest, homepage, f"unreachable ({reason})") from exc
+            digest = h.hexdigest()
+            if sha256 and not sha_matches(digest, sha256):
+                raise CheckpointError(
+                    f"downloaded {url} has sha256 {digest}, but the published file has {sha256}; "
+                    f"nothing was kept (a partial or tampered download?)"
+                )
+            try:
+                os.replace(tmp, dest)
+            except OSError as exc:
+                raise write_error(dest, exc) from exc
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
-    dest.with_name(dest.name + ".sha256").write_text(f"{digest}  {url}\n")
+    atomic_write_bytes(dest.with_name(dest.name + ".sha256"), f"{digest}  {url}\n".encode())
     log.info("downloaded %s (sha256 %s)", dest, digest)
     return digest

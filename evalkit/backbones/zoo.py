@@ -200,7 +200,7 @@ def make_zoo_backbone(spec: ZooSpec, weights: str | None = None, **overrides: An
     else:
         published = spec.published if spec.published is not None and weights == spec.published.uri else None
         resolved = resolve_weights(str(weights), sha256=published.sha256 if published else None,
-                                   homepage=(published.homepage if published else "") or spec.homepage)
+                                   homepage=(published.homepage or spec.homepage) if published else "")
         ckpt = read_checkpoint(resolved.path)
         sd, notes = spec.checkpoint_filter(ckpt, opts)
         del ckpt
