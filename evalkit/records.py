@@ -10,6 +10,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import logging
+import math
 import platform
 import subprocess
 from importlib.metadata import PackageNotFoundError, version
@@ -36,17 +37,47 @@ def package_versions(extra: dict[str, str] | None = None) -> dict[str, str]:
     return out
 
 
-def git_sha() -> str | None:
-    """The commit of the evalkit source tree, if it is a git checkout (``+dirty`` if modified)."""
-    src = Path(__file__).resolve().parent.parent
+def _git_commit(root: Path) -> tuple[str, bool] | None:
+    """``(commit, dirty)`` of the git checkout whose top level is ``root``; ``None`` if it is not one."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=5,
+                              check=True).stdout.strip()
+
     try:
-        sha = subprocess.run(["git", "-C", str(src), "rev-parse", "HEAD"], capture_output=True, text=True,
-                             timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(src), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5).stdout.strip()
-        return sha + ("+dirty" if dirty else "")
+        top = git("rev-parse", "--show-toplevel")
+        if not top or Path(top).resolve() != root.resolve():  # e.g. a venv inside some other repository
+            return None
+        sha = git("rev-parse", "HEAD")
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
     except (OSError, subprocess.SubprocessError):
         return None
+    return (sha, dirty) if sha else None
+
+
+def build_info() -> dict[str, Any]:
+    """Which code this is: ``{"commit", "dirty", "from"}``.
+
+    A source checkout (or an editable install of one) asks git (``from: "git"``); an installed
+    package reads the commit and dirty flag written into it when it was built
+    (``evalkit/_build_info.py``, ``from: "build"``); neither: ``commit`` is ``None``.
+    """
+    src = Path(__file__).resolve().parent.parent
+    from evalkit import _build_info
+
+    if getattr(_build_info, "COMMIT", None):
+        return {"commit": _build_info.COMMIT, "dirty": bool(_build_info.DIRTY), "from": "build"}
+    live = _git_commit(src)
+    if live:
+        return {"commit": live[0], "dirty": live[1], "from": "git"}
+    return {"commit": None, "dirty": None, "from": None}
+
+
+def git_sha() -> str | None:
+    """The commit of the code that runs (``+dirty`` if it was modified): :func:`build_info` as one string."""
+    info = build_info()
+    if not info["commit"]:
+        return None
+    return info["commit"] + ("+dirty" if info["dirty"] else "")
 
 
 def cell_id(cell: dict[str, Any]) -> str:
@@ -70,6 +101,152 @@ def iter_records(results_dir: str | Path) -> list[dict[str, Any]]:
     """All complete records under ``<results_dir>/runs`` (temporary files are skipped)."""
     runs = Path(results_dir) / "runs"
     return [load_record(p) for p in sorted(runs.glob("*.json")) if not p.name.startswith(".")]
+
+
+# --------------------------------------------------------------------------- the record schema
+
+
+def is_fraction_metric(metric: str) -> bool:
+    """Success-type metrics (``success``, ``success_any``, TriFinger's ``scaled_success``) are
+    fractions in [0, 1] in records (and percentages in tables)."""
+    return "success" in str(metric)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_metrics(where: str, metrics: Any, problems: list[str]) -> None:
+    if not isinstance(metrics, dict):
+        problems.append(f"'{where}' is {_show(metrics)}, not an object of metrics")
+        return
+    for m, v in metrics.items():
+        if not _is_number(v):
+            problems.append(f"'{where}.{m}' is {_show(v)}, not a number")
+        elif not math.isfinite(v):
+            problems.append(f"'{where}.{m}' is {v!r}, not finite")
+        elif is_fraction_metric(m) and not 0.0 <= v <= 1.0:
+            problems.append(f"'{where}.{m}' is {v!r}, outside [0, 1] (a success rate)")
+
+
+_TYPES = {str: "a string", int: "an integer", dict: "an object", list: "a list"}
+
+
+def _check_type(where: str, v: Any, kind: type, problems: list[str], optional: bool = False) -> bool:
+    if v is None and optional:
+        return False
+    ok = isinstance(v, kind) and not (kind is int and isinstance(v, bool))
+    if not ok:
+        problems.append(f"'{where}' is {_show(v)}, not {_TYPES[kind]}")
+    return ok
+
+
+def _show(v: Any) -> str:
+    """A value as a problem names it: short values as they are, containers by their type."""
+    if isinstance(v, (dict, list)):
+        return f"a {'list' if isinstance(v, list) else 'object'}"
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def check_record(record: Any) -> list[str]:
+    """What is wrong with a record, against schema :data:`RECORD_SCHEMA`; empty if nothing.
+
+    Required: ``schema`` (1); ``cell`` with strings ``suite``, ``task``, ``camera``,
+    ``backbone``, ``protocol`` and an integer ``seed``; strings ``benchmark_id`` and
+    ``primary_metric``; ``highest`` and ``final``, objects of finite numbers that hold the
+    primary metric (success-type metrics, :func:`is_fraction_metric`, in [0, 1]);
+    ``evaluations``, a list of objects whose metrics obey the same rules; ``backbone`` with a
+    string ``weights_sha256``. Checked where present: ``highest_evaluation`` (an index into
+    ``evaluations``, or null), ``backbone.name``/``arch``/``inputs`` (strings), ``policy``,
+    ``config``, ``demos`` (objects; ``demos.expert_success_rate`` a number in [0, 1] or null),
+    ``created`` (a string).
+    """
+    if not isinstance(record, dict):
+        return [f"the record is {type(record).__name__}, not an object"]
+    problems: list[str] = []
+    schema = record.get("schema")
+    if schema != RECORD_SCHEMA:
+        problems.append("no 'schema'" if schema is None else
+                        f"'schema' is {schema!r}; this evalkit reads schema {RECORD_SCHEMA}")
+        return problems
+    missing = [k for k in ("cell", "benchmark_id", "primary_metric", "highest", "final", "evaluations", "backbone")
+               if k not in record]
+    if missing:
+        problems.append("missing " + ", ".join(f"'{k}'" for k in missing))
+    cell = record.get("cell")
+    if "cell" in record and _check_type("cell", cell, dict, problems):
+        for k in ("suite", "task", "camera", "backbone", "protocol", "seed"):
+            if k not in cell:
+                problems.append(f"missing 'cell.{k}'")
+            else:
+                _check_type(f"cell.{k}", cell[k], int if k == "seed" else str, problems)
+    for k in ("benchmark_id", "primary_metric"):
+        if k in record:
+            _check_type(k, record[k], str, problems)
+    primary = record.get("primary_metric") if isinstance(record.get("primary_metric"), str) else None
+    for k in ("highest", "final"):
+        if k in record:
+            _check_metrics(k, record[k], problems)
+            if primary and isinstance(record[k], dict) and primary not in record[k]:
+                problems.append(f"'{k}' has no '{primary}' (the primary metric)")
+    evals = record.get("evaluations")
+    if "evaluations" in record and _check_type("evaluations", evals, list, problems):
+        for i, e in enumerate(evals):
+            if not isinstance(e, dict):
+                problems.append(f"'evaluations[{i}]' is {type(e).__name__}, not an object")
+                continue
+            names = set(record.get("highest") or {}) if isinstance(record.get("highest"), dict) else set()
+            _check_metrics(f"evaluations[{i}]", {m: e[m] for m in sorted(names | {primary} - {None}) if m in e},
+                           problems)
+    hi = record.get("highest_evaluation")
+    if hi is not None and _check_type("highest_evaluation", hi, int, problems) and isinstance(evals, list) \
+            and not 0 <= hi < len(evals):
+        problems.append(f"'highest_evaluation' is {hi}, not an index of the {len(evals)} evaluations")
+    bb = record.get("backbone")
+    if "backbone" in record and _check_type("backbone", bb, dict, problems):
+        if "weights_sha256" not in bb:
+            problems.append("missing 'backbone.weights_sha256'")
+        else:
+            _check_type("backbone.weights_sha256", bb["weights_sha256"], str, problems)
+        for k in ("name", "arch", "inputs"):
+            if k in bb:
+                _check_type(f"backbone.{k}", bb[k], str, problems, optional=True)
+    for k in ("policy", "config", "demos"):
+        if k in record:
+            _check_type(k, record[k], dict, problems, optional=True)
+    rate = (record.get("demos") or {}).get("expert_success_rate") if isinstance(record.get("demos"), dict) else None
+    if rate is not None and not (_is_number(rate) and math.isfinite(rate) and 0.0 <= rate <= 1.0):
+        problems.append(f"'demos.expert_success_rate' is {rate!r}, not a number in [0, 1]")
+    if "created" in record:
+        _check_type("created", record["created"], str, problems, optional=True)
+    return problems
+
+
+def read_records(results_dir: str | Path) -> tuple[list[tuple[Path, dict[str, Any]]], list[str]]:
+    """The valid records under ``<results_dir>/runs`` with their paths; and one line per bad one.
+
+    A file that is not valid JSON (truncated, garbled) or breaks the schema
+    (:func:`check_record`) is named, with what is wrong, and left out; the rest are returned.
+    """
+    runs = Path(results_dir) / "runs"
+    good: list[tuple[Path, dict[str, Any]]] = []
+    bad: list[str] = []
+    for p in sorted(runs.glob("*.json")):
+        if p.name.startswith("."):
+            continue
+        try:
+            rec = load_record(p)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            bad.append(f"skipped record {p}: not readable JSON ({type(e).__name__}: {e})")
+            continue
+        problems = check_record(rec)
+        if problems:
+            shown = "; ".join(problems[:3]) + (f"; and {len(problems) - 3} more" if len(problems) > 3 else "")
+            bad.append(f"skipped record {p}: {shown}")
+            continue
+        good.append((p, rec))
+    return good, bad
 
 
 def best_evaluation(evaluations: list[dict[str, Any]], primary: str, lower_is_better: bool = False) -> int:

@@ -21,9 +21,16 @@ Everything is computed from the records under ``<results_dir>/runs`` (never from
   (CortexBench) and "Mean" columns average the tasks per seed; ``‡`` marks a mean over
   fewer tasks than the suite has.
 
+- **Bad records.** Every record is checked against its schema
+  (:func:`evalkit.records.check_record`) before it is used: one that is not valid JSON
+  (truncated), has a field of the wrong type, a non-finite number or a success rate outside
+  [0, 1] is named with what is wrong and skipped with a warning; the rest is reported.
+
 Outputs: Markdown on stdout, and under ``out=`` (default ``<results_dir>/report``) one
 ``.md``, ``.tex``, ``.csv`` (the table as shown), ``.long.csv`` (numbers) and ``.png``
-(bars with confidence intervals; needs matplotlib) per table.
+per table (needs matplotlib): one group of bars per task or suite, the paper's methods with
+their published ± (hatched) beside ours with confidence intervals, on a 0-100 axis for
+success rates and DMC's normalised score.
 """
 
 from __future__ import annotations
@@ -35,13 +42,16 @@ import re
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import TYPE_CHECKING, Any, Iterable
+
+if TYPE_CHECKING:
+    from importlib.resources.abc import Traversable
 
 import numpy as np
 
 from evalkit.errors import EvalkitError
 from evalkit.fileio import atomic_write_bytes, stable_hash
-from evalkit.records import best_evaluation, iter_records
+from evalkit.records import best_evaluation, is_fraction_metric, read_records
 from evalkit.stats import MeanCI, mean_ci
 
 log = logging.getLogger(__name__)
@@ -52,14 +62,18 @@ FEWER_TASKS = "‡"
 PAPER_ORDER = ("tab:franka", "tab:cortexbench", "tab:scale_franka", "tab:ablation_num_bottleneck",
                "tab:ablation_temp_diff", "tab:ablation_use_temp_diff", "tab:ablation_multi_frame")
 """The order in which the paper's tables are printed (others follow, alphabetically)."""
-def _paper_dir() -> Path:
-    """The published numbers: ``results/paper/`` of a source checkout, else the installed copy."""
+def _paper_dir() -> Path | Traversable:
+    """The published numbers: ``results/paper/`` of a source checkout, else the installed copy.
+
+    The installed copy is read through :mod:`importlib.resources` as it is (a namespace
+    package's ``MultiplexedPath``, a zip member, ...), never through ``str()`` of it.
+    """
     src = Path(__file__).resolve().parent.parent / "results" / "paper"
     if src.is_dir():
         return src
     from importlib.resources import files
 
-    return Path(str(files("evalkit.published")))
+    return files("evalkit.published")
 
 
 PAPER_DIR = _paper_dir()
@@ -78,7 +92,8 @@ REPORT_HELP = """usage: python -m evalkit report [key=value ...]
   format=md,latex,csv     files to write (default all three)
   out=<dir>               where files go (default <results_dir>/report); out=none: stdout only
   plots=true|false        bar plots (PNG, needs matplotlib)
-  paper=<dir>             published numbers (default results/paper of the source tree)
+  paper=<dir>             published numbers (default: results/paper of a source checkout, else the
+                          copy installed with evalkit)
 """
 
 
@@ -174,8 +189,9 @@ def _strip_camera(benchmark_id: str) -> str:
 
 
 def _scale(metric: str) -> float:
-    """Success-type metrics are fractions in records and percentages in tables."""
-    return 100.0 if metric.startswith("success") else 1.0
+    """Success-type metrics (TriFinger's ``scaled_success`` too) are fractions in records and
+    percentages in tables."""
+    return 100.0 if is_fraction_metric(metric) else 1.0
 
 
 def arch_label(arch: str) -> str:
@@ -267,11 +283,18 @@ def _highest_evaluation(record: dict[str, Any]) -> dict[str, Any]:
 
 
 def load_samples(opts: ReportOptions) -> tuple[list[Sample], list[str]]:
-    """The records that pass the filters, as samples; and warnings (duplicates, missing metric)."""
-    records = iter_records(opts.results_dir)
-    if not records:
-        raise EvalkitError(f"no run records under {Path(opts.results_dir) / 'runs'}")
-    warnings: list[str] = []
+    """The records that pass the filters, as samples; and warnings (bad records, each named and
+    skipped; duplicates; missing metric)."""
+    found, bad = read_records(opts.results_dir)
+    warnings: list[str] = list(bad)
+    if not found:
+        runs = Path(opts.results_dir) / "runs"
+        if bad:
+            shown = "; ".join(bad[:5]) + (f"; and {len(bad) - 5} more" if len(bad) > 5 else "")
+            raise EvalkitError(f"no valid run record under {runs} ({len(bad)} skipped): {shown}")
+        raise EvalkitError(f"no run records under {runs}")
+    paths = {id(r): p for p, r in found}
+    records = [r for _, r in found]
     keep = []
     for r in records:
         c = r["cell"]
@@ -298,20 +321,11 @@ def load_samples(opts: ReportOptions) -> tuple[list[Sample], list[str]]:
         if metric not in r["highest"]:
             warnings.append(f"{c['suite']}/{c['task']} {c['backbone']} seed {c['seed']}: no metric '{metric}'")
             continue
-        sha = r["backbone"]["weights_sha256"]
-        key_bb = c["backbone"] if len(shas[c["backbone"]]) == 1 else f"{c['backbone']}@{sha[:8]}"
-        policy = {k: v for k, v in (r.get("policy") or {}).items() if k != "input_dim"}
-        s = Sample(
-            group=(c["protocol"], _strip_camera(r["benchmark_id"]), stable_hash(policy, 8)),
-            suite=c["suite"], task=c["task"], camera=c["camera"], backbone=key_bb, name=c["backbone"], sha=sha,
-            arch=arch_label(r["backbone"].get("arch", "")), seed=int(c["seed"]),
-            highest=float(_highest_evaluation(r)[metric]) * _scale(metric),
-            final=float(r["final"][metric]) * _scale(metric),
-            metric=metric, required=required_seeds(r), benchmark_id=r["benchmark_id"], created=r.get("created", ""),
-            inputs=r["backbone"].get("inputs", "pixels"),
-            expert=(r.get("demos") or {}).get("expert"), expert_rate=(r.get("demos") or {}).get("expert_success_rate"),
-            expert_note=(r.get("demos") or {}).get("expert_note"),
-        )
+        try:
+            s = _sample(r, metric, shas)
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as e:  # past the schema check
+            warnings.append(f"skipped record {paths[id(r)]}: {type(e).__name__}: {e}")
+            continue
         k = (s.group, s.suite, s.task, s.camera, s.backbone, s.seed, s.metric)
         if k in latest:
             warnings.append(f"{s.suite}/{s.task} [{s.camera}] {s.backbone} seed {s.seed}: several records, "
@@ -320,6 +334,26 @@ def load_samples(opts: ReportOptions) -> tuple[list[Sample], list[str]]:
                 continue
         latest[k] = s
     return list(latest.values()), warnings
+
+
+def _sample(r: dict[str, Any], metric: str, shas: dict[str, set[str]]) -> Sample:
+    """One valid record (:func:`evalkit.records.check_record`) as a :class:`Sample` of ``metric``."""
+    c = r["cell"]
+    sha = r["backbone"]["weights_sha256"]
+    key_bb = c["backbone"] if len(shas[c["backbone"]]) == 1 else f"{c['backbone']}@{sha[:8]}"
+    policy = {k: v for k, v in (r.get("policy") or {}).items() if k != "input_dim"}
+    s = Sample(
+        group=(c["protocol"], _strip_camera(r["benchmark_id"]), stable_hash(policy, 8)),
+        suite=c["suite"], task=c["task"], camera=c["camera"], backbone=key_bb, name=c["backbone"], sha=sha,
+        arch=arch_label(r["backbone"].get("arch", "")), seed=int(c["seed"]),
+        highest=float(_highest_evaluation(r)[metric]) * _scale(metric),
+        final=float(r["final"][metric]) * _scale(metric),
+        metric=metric, required=required_seeds(r), benchmark_id=r["benchmark_id"], created=r.get("created", ""),
+        inputs=r["backbone"].get("inputs", "pixels"),
+        expert=(r.get("demos") or {}).get("expert"), expert_rate=(r.get("demos") or {}).get("expert_success_rate"),
+        expert_note=(r.get("demos") or {}).get("expert_note"),
+    )
+    return s
 
 
 # --------------------------------------------------------------------------- statistics
@@ -420,6 +454,8 @@ class Table:
     long: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     bars: list[dict[str, Any]] = field(default_factory=list)  # row, series, mean, err, kind (ours|paper)
+    ylabel: str = ""  # what the plot's y axis shows
+    bounded: bool = False  # a 0-100 axis (success in %, DMC's normalised score)
 
 
 def fmt(cell: Cell | None, latex: bool = False) -> str:
@@ -512,14 +548,15 @@ def per_task_tables(samples: list[Sample], opts: ReportOptions) -> list[Table]:
                     row.append(fmt(cell))
                     if cell:
                         long.append(_long(name, f"{suite}/{label}", b, "ours", cell))
-                        bars.append({"row": label, "series": b, "mean": cell.ci.mean, "err": cell.ci.half_width,
-                                     "kind": "ours"})
+                        bars.append({"row": label, "series": f"{b} (ours)", "mean": cell.ci.mean,
+                                     "err": cell.ci.half_width, "kind": "ours"})
                 rows.append(row)
             title = (f"{which.capitalize()} {metric} per task ({'the best evaluation' if which == 'highest' else 'last evaluation'}), "
                      f"protocol {group[0]}")
             if any(s.inputs == "state" for s in ss):
                 title += ": state oracle (the simulator's observation, no vision: a check of BC, not a backbone)"
-            out.append(Table(name, title, header, rows, long, _group_notes(group, ss, opts), bars))
+            ylabel, bounded = metric_axis(metric)
+            out.append(Table(name, title, header, rows, long, _group_notes(group, ss, opts), bars, ylabel, bounded))
     return out
 
 
@@ -542,11 +579,16 @@ class PaperRow:
     metric: str
 
 
-def load_paper(paper_dir: Path) -> list[PaperRow]:
-    """Every published number in ``<paper_dir>/*.csv``."""
+def load_paper(paper_dir: Path | Traversable) -> list[PaperRow]:
+    """Every published number in ``<paper_dir>/*.csv``.
+
+    ``paper_dir`` is a folder or an :mod:`importlib.resources` ``Traversable`` (the installed
+    ``evalkit.published``): its files are listed and read through that interface only.
+    """
     rows = []
-    for path in sorted(Path(paper_dir).glob("*.csv")):
-        with open(path, newline="") as f:
+    for entry in sorted((e for e in paper_dir.iterdir() if e.name.endswith(".csv") and e.is_file()),
+                        key=lambda e: e.name):
+        with entry.open("r", newline="", encoding="utf-8") as f:
             for r in csv.DictReader(f):
                 rows.append(PaperRow(r["table"], r["suite"], r["arch"], r["method"], r["task"], float(r["value"]),
                                      float(r["pm"]) if r["pm"] else None, r["pm_kind"],
@@ -616,7 +658,7 @@ def paper_tables(samples: list[Sample], paper: list[PaperRow], opts: ReportOptio
             archs = sorted({p.arch for p in prs})
             other = sorted({f"{s.backbone} ({s.arch})" for s in ss if s.arch not in archs})
             if other:
-                t.notes.append(f"The paper's numbers are for {', '.join(archs)}; ours with another architecture: "
+                t.notes.append(f"The paper's numbers are for {paper_archs(prs)}; ours with another architecture: "
                                f"{', '.join(other)}" + (" (no Δ across architectures)."
                                                        if len(archs) > 1 or "Mean" in {p.task for p in prs}
                                                        else "."))
@@ -627,8 +669,48 @@ def paper_tables(samples: list[Sample], paper: list[PaperRow], opts: ReportOptio
     return out
 
 
+def paper_archs(prs: list[PaperRow]) -> str:
+    """The architectures a paper table's numbers are for, in words; methods whose architecture the
+    paper does not state (e.g. Theia) are named as such instead of leaving an empty label."""
+    named = sorted({p.arch for p in prs if p.arch.strip()})
+    unstated = list(dict.fromkeys(p.method for p in prs if not p.arch.strip()))
+    parts = named + ([f"an architecture not stated for {', '.join(unstated)}"] if unstated else [])
+    return ", ".join(parts) if parts else "an architecture the paper does not state"
+
+
 def _our_columns(ss: list[Sample], methods: list[str], opts: ReportOptions) -> list[tuple[str, str | None]]:
     return [(b, method_of(b, methods, opts.mapping)) for b in sorted({s.backbone for s in ss})]
+
+
+def metric_axis(metric: str) -> tuple[str, bool]:
+    """The y label of a plot of ``metric`` as tables show it, and whether its axis is 0-100."""
+    if is_fraction_metric(metric):
+        return f"{metric} (%)", True
+    if metric == "score":  # DMC: return / 10, CortexBench's normalised score
+        return "normalised score (0-100)", True
+    return metric, False
+
+
+def paper_axis(prs: list[PaperRow]) -> tuple[str, bool]:
+    """The y label of a paper table's plot (its metrics; DMC's score named apart) and whether it is 0-100."""
+    by_metric: dict[str, list[str]] = defaultdict(list)
+    for p in prs:
+        if p.task not in by_metric[p.metric]:
+            by_metric[p.metric].append(p.task)
+    bounded = all("%" in m or "score" in m for m in by_metric)
+    if len(by_metric) == 1:
+        return next(iter(by_metric)), bounded
+    return "; ".join(f"{m}: {', '.join(ts)}" for m, ts in by_metric.items()), bounded
+
+
+def with_paper_bars(ours: list[dict[str, Any]], published: dict[str, list[tuple[str, PaperRow]]]
+                    ) -> list[dict[str, Any]]:
+    """The plot's bars: for every row (task or suite) with a bar of ours, each published method of
+    that row with its published ± (none where the paper gives none), then ours."""
+    rows = list(dict.fromkeys(b["row"] for b in ours))
+    paper = [{"row": r, "series": f"{name} (paper)", "mean": p.value, "err": p.pm, "kind": "paper"}
+             for r in rows for name, p in published.get(r, [])]
+    return paper + ours
 
 
 def _task_rows_table(label: str, prs: list[PaperRow], ss: list[Sample], opts: ReportOptions) -> Table:
@@ -641,6 +723,7 @@ def _task_rows_table(label: str, prs: list[PaperRow], ss: list[Sample], opts: Re
     for b, m in cols:
         header += [f"{b} (ours)"] + ([f"Δ vs {m}"] if m else [])
     rows, long, bars = [], [], []
+    published: dict[str, list[tuple[str, PaperRow]]] = {}
     our_tasks = sorted({s.task for s in ss})
     for task in tasks:
         row = [task] + [fmt_paper(pv[(task, m)].value, pv[(task, m)].pm) if (task, m) in pv else "—" for m in methods]
@@ -655,13 +738,14 @@ def _task_rows_table(label: str, prs: list[PaperRow], ss: list[Sample], opts: Re
             row += [fmt(cell)] + ([fmt_diff(cell, ref)] if m else [])
             if cell:
                 long.append(_long(label, task, b, "ours", cell))
-                bars.append({"row": task, "series": b, "mean": cell.ci.mean, "err": cell.ci.half_width, "kind": "ours"})
+                bars.append({"row": task, "series": f"{b} (ours)", "mean": cell.ci.mean, "err": cell.ci.half_width,
+                             "kind": "ours"})
             if ref is not None and cell:
                 long.append(_long(label, task, f"Δ {b} vs {m}", "diff", value=round(cell.ci.mean - ref, 4)))
-                bars.append({"row": task, "series": f"{m} (paper)", "mean": ref, "err": pv[(task, m)].pm or 0,
-                             "kind": "paper"})
+        published[task] = [(m, pv[(task, m)]) for m in methods if (task, m) in pv]
         rows.append(row)
-    return Table("", f"{label}: highest success per task, the paper's methods and ours", header, rows, long, [], bars)
+    return Table("", f"{label}: highest success per task, the paper's methods and ours", header, rows, long, [],
+                 with_paper_bars(bars, published), *paper_axis(prs))
 
 
 def _suite_rows_table(label: str, prs: list[PaperRow], ss: list[Sample], opts: ReportOptions) -> Table:
@@ -674,6 +758,7 @@ def _suite_rows_table(label: str, prs: list[PaperRow], ss: list[Sample], opts: R
     for b, m in cols:
         header += [f"{b} (ours)"] + ([f"Δ vs {m}"] if m else [])
     rows, long, bars = [], [], []
+    published: dict[str, list[tuple[str, PaperRow]]] = {}
     for suite, shown in rows_def:
         ours_suite = [s for s in ss if _norm(s.suite) == _norm(suite)]
         groups = sorted({s.group for s in ours_suite}) or [None]
@@ -694,15 +779,14 @@ def _suite_rows_table(label: str, prs: list[PaperRow], ss: list[Sample], opts: R
                 row += [fmt(cell)] + ([fmt_diff(cell, ref)] if m else [])
                 if cell:
                     long.append(_long(label, name, b, "ours", cell))
-                    bars.append({"row": name, "series": b, "mean": cell.ci.mean, "err": cell.ci.half_width,
-                                 "kind": "ours"})
+                    bars.append({"row": name, "series": f"{b} (ours)", "mean": cell.ci.mean,
+                                 "err": cell.ci.half_width, "kind": "ours"})
                 if ref is not None and cell:
                     long.append(_long(label, name, f"Δ {b} vs {m}", "diff", value=round(cell.ci.mean - ref, 4)))
-                    bars.append({"row": name, "series": f"{m} (paper)", "mean": ref, "err": pv[(suite, m)].pm or 0,
-                                 "kind": "paper"})
+            published[name] = [(m, pv[(suite, m)]) for m in methods if (suite, m) in pv]
             rows.append(row)
     t = Table("", f"{label}: per suite, the mean over its tasks (highest), the paper's methods and ours",
-              header, rows, long, [], bars)
+              header, rows, long, [], with_paper_bars(bars, published), *paper_axis(prs))
     t.notes.append(f"A suite row of ours averages its tasks per seed first (seeds with every task run), "
                    f"then takes the CI over seeds; {FEWER_TASKS} when fewer tasks than the suite has were run.")
     return t
@@ -739,7 +823,8 @@ def _method_rows_table(label: str, prs: list[PaperRow], ss: list[Sample], opts: 
             cells.append(cell)
             if cell:
                 long.append(_long(label, f"{arch} {b}", t, "ours", cell))
-                bars.append({"row": t, "series": b, "mean": cell.ci.mean, "err": cell.ci.half_width, "kind": "ours"})
+                bars.append({"row": t, "series": f"{b} (ours)", "mean": cell.ci.mean, "err": cell.ci.half_width,
+                             "kind": "ours"})
         rows.append([arch, f"{b} (ours)"] + [fmt(c) for c in cells])
         ref_key = next(((a, mm) for a, mm in paper_rows if mm == m and a == arch), None)  # same arch only
         if m and ref_key:
@@ -749,10 +834,12 @@ def _method_rows_table(label: str, prs: list[PaperRow], ss: list[Sample], opts: 
                 diffs.append(fmt_diff(c, ref.value if ref else None))
                 if ref and c:
                     long.append(_long(label, f"Δ {b} vs {ref_key[0]} {m}", t, "diff", value=round(c.ci.mean - ref.value, 4)))
-                    bars.append({"row": t, "series": f"{ref_key[0]} {m} (paper)", "mean": ref.value,
-                                 "err": ref.pm or 0, "kind": "paper"})
             rows.append(["", f"Δ vs {ref_key[0]} {m}"] + diffs)
-    return Table("", f"{label}: highest success per task, the paper's rows and ours", header, rows, long, [], bars)
+    several = len({a for a, _ in paper_rows}) > 1
+    published = {t: [(f"{a} {m}".strip() if several else m, pv[(a, m, t)]) for a, m in paper_rows if (a, m, t) in pv]
+                 for t in tasks}
+    return Table("", f"{label}: highest success per task, the paper's rows and ours", header, rows, long, [],
+                 with_paper_bars(bars, published), *paper_axis(prs))
 
 
 # --------------------------------------------------------------------------- rendering
@@ -803,7 +890,12 @@ def to_csv(rows: list[list[str]] | list[dict[str, Any]], header: list[str] | Non
 
 
 def bar_plot(t: Table, path: Path) -> Path | None:
-    """Grouped bars (one group per row, one bar per series) with CI error bars; paper bars hatched."""
+    """Grouped bars, one group per row (task or suite): the paper's methods with their published ±
+    (hatched, light), then ours with their confidence intervals; each bar labelled with its value.
+
+    Success rates (%) and DMC's normalised score are drawn on a 0-100 axis, whatever the values
+    (a 0.0 bar is a 0.0 bar, not the middle of a -0.04..0.04 axis); other metrics on their own scale.
+    """
     if not t.bars:
         return None
     try:
@@ -814,26 +906,59 @@ def bar_plot(t: Table, path: Path) -> Path | None:
     except ImportError:
         log.warning("bar plots need matplotlib: pip install 'evalkit[report]'")
         return None
-    rows = list(dict.fromkeys(b["row"] for b in t.bars))
-    series = list(dict.fromkeys(b["series"] for b in t.bars))
-    kind = {b["series"]: b["kind"] for b in t.bars}
-    width = 0.8 / max(len(series), 1)
-    fig, ax = plt.subplots(figsize=(min(14.0, max(6.0, 0.35 * len(rows) * max(1, len(series)))), 4.5))
-    for i, s in enumerate(series):
-        vals = {b["row"]: b for b in t.bars if b["series"] == s}
-        xs = [j + (i - (len(series) - 1) / 2) * width for j, r in enumerate(rows) if r in vals]
-        ys = [vals[r]["mean"] for r in rows if r in vals]
-        es = [0 if (vals[r]["err"] is None or math.isnan(vals[r]["err"])) else vals[r]["err"] for r in rows if r in vals]
-        ax.bar(xs, ys, width, yerr=es, capsize=3, label=s, hatch="//" if kind[s] == "paper" else None,
-               alpha=0.6 if kind[s] == "paper" else 0.9)
-    ax.set_xticks(range(len(rows)))
-    ax.set_xticklabels(rows, rotation=20, ha="right", fontsize=8)
-    ax.set_ylabel("% (bars: mean; whiskers: CI, or the published ±)")
-    ax.set_title(t.title, fontsize=8)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
     import io
+    import textwrap
 
+    rows = list(dict.fromkeys(b["row"] for b in t.bars))
+    paper_series = list(dict.fromkeys(b["series"] for b in t.bars if b["kind"] == "paper"))
+    our_series = list(dict.fromkeys(b["series"] for b in t.bars if b["kind"] != "paper"))
+    colour = {s: plt.get_cmap("tab20")((2 * i + 1) % 20) for i, s in enumerate(paper_series)}
+    colour.update({s: plt.get_cmap("Set1")(i % 9) for i, s in enumerate(our_series)})
+    order = {s: i for i, s in enumerate(paper_series + our_series)}
+    by_row = {r: sorted((b for b in t.bars if b["row"] == r), key=lambda b: order[b["series"]]) for r in rows}
+    most = max(len(v) for v in by_row.values())
+    width = 0.84 / most
+    n_bars = sum(len(v) for v in by_row.values())
+    fig, ax = plt.subplots(figsize=(min(18.0, max(7.0, 3.0 + 0.3 * n_bars + 0.4 * len(rows))), 5.0))
+
+    def err(b: dict[str, Any]) -> float:
+        e = b["err"]
+        return 0.0 if e is None or (isinstance(e, float) and math.isnan(e)) else float(e)
+
+    labelled: set[str] = set()
+    for j, r in enumerate(rows):
+        bs = by_row[r]
+        for k, b in enumerate(bs):
+            x = j + (k - (len(bs) - 1) / 2) * width
+            paper = b["kind"] == "paper"
+            ax.bar(x, b["mean"], width * 0.92, yerr=err(b) or None, capsize=2, color=colour[b["series"]],
+                   edgecolor="0.45" if paper else "black", linewidth=0.5 if paper else 0.9,
+                   hatch="///" if paper else None, error_kw={"elinewidth": 0.8, "ecolor": "0.2"},
+                   label=None if b["series"] in labelled else b["series"])
+            labelled.add(b["series"])
+            ax.text(x, max(b["mean"], 0.0) + err(b) + (1.0 if t.bounded else 0.0), f"{b['mean']:.1f}",
+                    ha="center", va="bottom", rotation=90, fontsize=6,
+                    fontweight="normal" if paper else "bold")
+    ax.set_xticks(range(len(rows)))
+    ax.set_xticklabels(rows, rotation=20 if len(rows) > 4 else 0, ha="right" if len(rows) > 4 else "center",
+                       fontsize=8)
+    ax.set_xlim(-0.6, len(rows) - 0.4)
+    if t.bounded:
+        ax.set_ylim(0, max(112.0, max(b["mean"] + err(b) for b in t.bars) + 12.0))
+        ax.set_yticks(range(0, 101, 20))
+        ax.axhline(100, color="0.8", linewidth=0.6, zorder=0)
+    else:
+        lo = min(0.0, min(b["mean"] - err(b) for b in t.bars))
+        hi = max(b["mean"] + err(b) for b in t.bars)
+        ax.set_ylim(lo, hi + 0.15 * (hi - lo or 1.0))
+    whiskers = "our CI over seeds" + (", the paper's published ±" if paper_series else "")
+    ax.set_ylabel("\n".join(textwrap.wrap(t.ylabel or "value", 60)) + f"\n(bars: mean; whiskers: {whiskers})",
+                  fontsize=8)
+    ax.set_title("\n".join(textwrap.wrap(t.title, 110)), fontsize=8)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    ax.grid(axis="y", color="0.92", linewidth=0.6)
+    ax.set_axisbelow(True)
+    fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     plt.close(fig)
@@ -846,8 +971,9 @@ def build_report(opts: ReportOptions) -> tuple[list[Table], list[str]]:
     tables = per_task_tables(samples, opts)
     paper_dir = opts.paper_dir or (opts.results_dir / "paper" if (opts.results_dir / "paper").is_dir() else PAPER_DIR)
     if opts.tables != "none":
-        if paper_dir.is_dir():
-            tables += paper_tables(samples, load_paper(paper_dir), opts)
+        paper = load_paper(paper_dir) if paper_dir.is_dir() else []
+        if paper:
+            tables += paper_tables(samples, paper, opts)
         else:
             warnings.append(f"no published numbers at {paper_dir} (paper=<dir>)")
     return tables, warnings
