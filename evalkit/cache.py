@@ -4,7 +4,9 @@ An entry holds the embeddings of one demo episode, ``float32 [T, D]``, and is ke
 everything that determines them: the backbone's identity (weights sha256, architecture,
 preprocessing, precision, pooling), the render settings, the suite's simulator tag, task,
 camera, and the episode's fingerprint. Seeds and later runs reuse entries; entries are
-computed under a per-entry lock and written atomically, so parallel workers are safe.
+computed under a per-entry lock and written atomically, so parallel workers are safe. Each
+entry is verified on read against its checksum sidecar (:mod:`evalkit.entries`): a bad one
+is moved aside and computed again; non-finite embeddings are an error naming the weights.
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ from tqdm.auto import tqdm
 from evalkit.backbones.base import Backbone
 from evalkit.demos import Episode
 from evalkit.envs.base import Suite
-from evalkit.fileio import atomic_save_npy, atomic_write_json, file_lock, stable_hash
-from evalkit.paths import subdir
+from evalkit.entries import load_checked, require_finite, save_checked_npy
+from evalkit.fileio import atomic_write_json, file_lock, stable_hash
+from evalkit.paths import inside, subdir
 from evalkit.render import RenderSettings
 
 log = logging.getLogger(__name__)
@@ -55,23 +58,28 @@ class EmbeddingCache:
         """File of the entry with ``key_data``."""
         bb = key_data["backbone"]
         folder = f"{bb['name']}-{bb['weights_sha256'][:12]}"
-        return self.root / folder / key_data["suite"] / key_data["task"] / f"{stable_hash(key_data)}.npy"
+        return inside(self.root, folder, key_data["suite"], key_data["task"], f"{stable_hash(key_data)}.npy",
+                      what="embedding cache entry")
 
     def get_or_compute(self, backbone: Backbone, suite: Suite, task: str, camera: str, render: RenderSettings,
                        episode: Episode, frames: Callable[[], np.ndarray]) -> np.ndarray:
         """The episode's embeddings; ``frames()`` is called only on a miss."""
         key = self.key_data(backbone, suite, task, camera, render, episode)
         path = self.path(key)
-        if path.exists():
+        found = load_checked(path)  # verified against its checksum; a bad entry is moved aside
+        if found is not None:
             self.stats.hits += 1
-            return np.load(path)
+            return found
         with file_lock(path):
-            if path.exists():
+            found = load_checked(path)
+            if found is not None:
                 self.stats.hits += 1
-                return np.load(path)
+                return found
             imgs = np.asarray(frames())
             emb = embed_frames(backbone, imgs, progress=self.progress)
-            atomic_save_npy(path, emb)
+            require_finite(emb, f"embeddings of {suite.name}/{task} [{camera}] demo seed {episode.seed} by backbone "
+                                f"{backbone.name} (weights {backbone.weights.source})")
+            save_checked_npy(path, emb)
             meta = path.with_suffix(".json")
             if not meta.exists():
                 atomic_write_json(meta, key)

@@ -22,10 +22,13 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from evalkit.progress import progress as progress_bar
+
 from evalkit.envs.base import Suite
 from evalkit.errors import EvalkitError
-from evalkit.fileio import atomic_save_npy, atomic_save_npz, file_lock, stable_hash
-from evalkit.paths import subdir
+from evalkit.entries import load_checked, move_aside, save_checked_npy, save_checked_npz
+from evalkit.fileio import file_lock, stable_hash
+from evalkit.paths import inside, subdir
 from evalkit.render import RenderSettings
 
 log = logging.getLogger(__name__)
@@ -112,7 +115,7 @@ class DemoSet:
 
 def demo_path(suite: Suite, task: str, expert_name: str) -> Path:
     """Where the demos of ``task`` live under ``EVALKIT_HOME``."""
-    return subdir("demos", suite.name, suite.benchmark_tag(), task) / f"{expert_name}.npz"
+    return inside(subdir("demos", suite.name, suite.benchmark_tag(), task), f"{expert_name}.npz", what="demo file")
 
 
 def save_demos(demos: DemoSet, path: Path) -> Path:
@@ -120,7 +123,7 @@ def save_demos(demos: DemoSet, path: Path) -> Path:
     eps = demos.episodes
     meta = {"suite": demos.suite, "task": demos.task, "expert": demos.expert, "tag": demos.tag,
             "attempts": demos.attempts, "metrics": [e.metrics for e in eps], "format": 1}
-    atomic_save_npz(
+    save_checked_npz(
         path,
         compressed=True,
         seeds=np.array([e.seed for e in eps], dtype=np.int64),
@@ -134,17 +137,30 @@ def save_demos(demos: DemoSet, path: Path) -> Path:
     return path
 
 
-def load_demos(path: Path) -> DemoSet:
-    """Read a demo file written by :func:`save_demos`."""
-    with np.load(path) as z:
+def load_demos(path: Path) -> DemoSet | None:
+    """Read a demo file written by :func:`save_demos`, verified (:func:`evalkit.entries.load_checked`).
+
+    Returns ``None`` when the file is missing, or bad (truncated, garbled, non-finite values,
+    inconsistent episode ends): a bad file is named in a warning and moved aside, and the
+    demos are recorded again.
+    """
+    z = load_checked(path, kind="npz", adopt=True)
+    if z is None:
+        return None
+    try:
         meta = json.loads(z["meta"].tobytes().decode())
         ends = z["episode_ends"]
-        starts = np.concatenate([[0], ends[:-1]])
-        eps = [
-            Episode(int(s), z["states"][a:b], z["actions"][a:b], z["proprio"][a:b], m)
-            for s, a, b, m in zip(z["seeds"], starts, ends, meta["metrics"])
-        ]
-    return DemoSet(meta["suite"], meta["task"], meta["expert"], meta["tag"], eps, meta["attempts"], path)
+        starts = np.concatenate([[0], ends[:-1]]).astype(np.int64)
+        n = len(z["actions"])
+        if (len(ends) != len(z["seeds"]) or len(meta["metrics"]) != len(ends) or (len(ends) and ends[-1] != n)
+                or len(z["states"]) != n or len(z["proprio"]) != n or np.any(np.diff(ends) < 0)):
+            raise ValueError("episode ends do not match the arrays")
+        eps = [Episode(int(s), z["states"][a:b], z["actions"][a:b], z["proprio"][a:b], m)
+               for s, a, b, m in zip(z["seeds"], starts, ends, meta["metrics"])]
+        return DemoSet(meta["suite"], meta["task"], meta["expert"], meta["tag"], eps, int(meta["attempts"]), path)
+    except (KeyError, ValueError, TypeError, UnicodeDecodeError) as exc:
+        move_aside(path, f"inconsistent demo file: {type(exc).__name__}: {exc}")
+        return None
 
 
 def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int) -> Episode:
@@ -181,15 +197,14 @@ def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | Non
     expert = suite.make_expert(task)
     path = demo_path(suite, task, expert.name)
     with file_lock(path):
-        demos = load_demos(path) if path.exists() else DemoSet(
-            suite.name, task, expert.name, suite.benchmark_tag(), [], 0)
+        demos = load_demos(path) or DemoSet(suite.name, task, expert.name, suite.benchmark_tag(), [], 0)
         if len(demos.episodes) >= n:
             return demos.head(n)
         env = suite.make_env(task, render=None)
         t0 = time.perf_counter()
         limit = max_attempts_factor * n
-        bar = tqdm(total=n, initial=len(demos.episodes), desc=f"demos {suite.name}/{task}",
-                   disable=not progress, leave=False)
+        bar = progress_bar(total=n, initial=len(demos.episodes), desc=f"demos {suite.name}/{task}",
+                           unit="demo", enabled=progress, leave=False)
         try:
             while len(demos.episodes) < n and demos.attempts < limit:
                 ep = record_episode(suite, env, expert, task, DEMO_SEED_BASE + demos.attempts)
@@ -236,11 +251,15 @@ def episode_frames(suite: Suite, env: Any, task: str, camera: str, render: Rende
     if not cache:
         return render_episode(env, episode, camera, progress)
     path = frame_cache_path(suite, task, camera, render, episode)
-    if path.exists():
-        return np.load(path, mmap_mode="r")
+    found = load_checked(path, finite=False)  # uint8 frames, verified against their checksum
+    if found is not None and found.shape[0] == len(episode.states):
+        return found
+    if found is not None:
+        move_aside(path, f"{found.shape[0]} frames for an episode of {len(episode.states)} steps")
     with file_lock(path):
-        if path.exists():
-            return np.load(path, mmap_mode="r")
+        found = load_checked(path, finite=False)
+        if found is not None and found.shape[0] == len(episode.states):
+            return found
         frames = render_episode(env, episode, camera, progress)
-        atomic_save_npy(path, frames)
+        save_checked_npy(path, frames)
     return frames

@@ -9,11 +9,13 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from evalkit.backbones.base import Backbone
+from evalkit.entries import require_finite
+from evalkit.errors import EvalkitError
 from evalkit.envs.base import StepResult, Suite, TaskEnv
 from evalkit.policies.bc import BCPolicy
+from evalkit.progress import progress as progress_bar
 from evalkit.render import RenderSettings
 
 log = logging.getLogger(__name__)
@@ -90,16 +92,19 @@ class Evaluator:
         self.films = {}
         chunk = max(1, min(self.num_envs, len(seeds)))
         total = len(seeds) * spec.horizon
-        bar = tqdm(total=total, desc=f"rollouts {label}", unit="step", disable=not self.progress, leave=False)
+        bar = progress_bar(total=total, desc=f"rollouts {label}", unit="step", enabled=self.progress, leave=False)
         try:
             for i in range(0, len(seeds), chunk):
                 batch = seeds[i : i + chunk]
                 results += self._run_batch(policy, batch, spec, bar, first=i, stop_on_done=stop_on_done)
         finally:
             bar.close()
+        if not results:
+            raise EvalkitError(f"{self.suite.name}/{self.task}: an evaluation needs at least one episode "
+                               "(protocol.eval.episodes >= 1)")
         summary: dict[str, Any] = {}
         for m in self.suite.metrics:
-            summary[m] = float(np.mean([r[m] for r in results])) if results else float("nan")
+            summary[m] = float(np.mean([r[m] for r in results]))
         summary["episodes"] = results
         return summary
 
@@ -141,6 +146,9 @@ class Evaluator:
                         reels[j].append(frames[row])
                 t1 = t()
                 emb = self.backbone.embed(torch.from_numpy(frames).permute(0, 3, 1, 2))
+            require_finite(emb.numpy(), f"{'observations' if state_oracle else 'embeddings'} at step {step} of "
+                                        f"{self.suite.name}/{self.task} rollouts (backbone {self.backbone.name}, "
+                                        f"weights {self.backbone.weights.source})")
             t2 = t()
             if history is None:
                 history = emb[:, None].repeat(1, k, 1)
@@ -153,6 +161,7 @@ class Evaluator:
             with torch.inference_mode():
                 actions = policy(history[alive].to(self.device),
                                  proprio.to(self.device) if proprio is not None else None).cpu().numpy()
+            require_finite(actions, f"policy actions at step {step} of {self.suite.name}/{self.task} rollouts")
             t3 = t()
             for row, (j, env) in enumerate(zip(alive, live)):
                 steps[j].append(env.step(actions[row]))

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 
 from evalkit.errors import EvalkitError
-from evalkit.fileio import atomic_save_npy, file_lock, stable_hash
+from evalkit.entries import load_checked, require_finite, save_checked_npy
+from evalkit.fileio import file_lock, stable_hash
 from evalkit.paths import subdir
 
 log = logging.getLogger(__name__)
@@ -151,16 +152,19 @@ def external_embeddings(backbone: Any, demos: ExternalDemoSet, stats: Any | None
     for ep in demos.episodes:
         key = stable_hash({"backbone": ident, "file_sha256": demos.sha256, "index": ep.index})
         path = folder / f"{key}.npy"
-        if path.exists():
-            out.append(np.load(path))
+        found = load_checked(path)  # verified; a bad entry is moved aside and computed again
+        if found is not None:
+            out.append(found)
             if stats is not None:
                 stats.hits += 1
             continue
         with file_lock(path):
-            emb = np.load(path) if path.exists() else None
+            emb = load_checked(path)
             if emb is None:
                 emb = embed_frames(backbone, ep.frames)
-                atomic_save_npy(path, emb)
+                require_finite(emb, f"embeddings of external demo {demos.source} episode {ep.index} by backbone "
+                                    f"{backbone.name} (weights {backbone.weights.source})")
+                save_checked_npy(path, emb)
                 if stats is not None:
                     stats.computed += 1
                     stats.frames_embedded += len(ep.frames)

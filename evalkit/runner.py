@@ -20,6 +20,7 @@ from evalkit.backbones.base import Backbone
 from evalkit.cache import EmbeddingCache
 from evalkit.config import EvalPoint, ProtocolConfig, protocol_differences
 from evalkit.demos import DemoSet, ensure_demos, episode_frames
+from evalkit.entries import require_finite
 from evalkit.envs.base import Suite
 from evalkit.errors import EvalkitError
 from evalkit.evaluate import Evaluator
@@ -141,12 +142,12 @@ def demo_state_observations(spec: CellSpec, demos: DemoSet, times: dict[str, flo
 
 def demo_embeddings(spec: CellSpec, demos: DemoSet, cache: EmbeddingCache, times: dict[str, float]) -> list[np.ndarray]:
     """Per-episode embeddings of the demos, from the cache or rendered and embedded now."""
-    from tqdm.auto import tqdm
+    from evalkit.progress import progress as progress_bar
 
     env = None
     out = []
-    bar = tqdm(demos.episodes, desc=f"demo embeddings {spec.task}", unit="episode", disable=not spec.progress,
-               leave=False)
+    bar = progress_bar(demos.episodes, desc=f"demo embeddings {spec.task} [{spec.camera}]", unit="episode",
+                       enabled=spec.progress, leave=False)
     try:
         for ep in bar:
             def frames(ep=ep) -> np.ndarray:
@@ -263,6 +264,12 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
         times["demos"] = time.perf_counter() - t0
         embeddings = demo_embeddings(spec, demos, cache, times)
         goals = demo_goal_embeddings(spec, demos, cache, times) if task_spec.goal_image else None
+    source = f"demos {demos.path}" if getattr(demos, "path", None) else f"demos of {suite.name}/{task}"
+    for ep, emb in zip(demos.episodes, embeddings):  # nothing non-finite reaches training
+        require_finite(emb, f"{'observations' if state_oracle else 'embeddings'} of {source}, episode seed "
+                            f"{getattr(ep, 'seed', getattr(ep, 'index', '?'))}")
+        require_finite(ep.proprio, f"proprioception in {source}")
+        require_finite(ep.actions, f"actions in {source}")
     data = BCDataset.from_episodes(embeddings, [e.proprio for e in demos.episodes],
                                    [e.actions for e in demos.episodes], goals)
 

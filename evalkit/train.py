@@ -10,11 +10,11 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
 from evalkit.config import EvalPoint, TrainConfig
 from evalkit.errors import EvalkitError
 from evalkit.policies.bc import BCPolicy, history_indices
+from evalkit.progress import progress as progress_bar
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +100,7 @@ def train_bc(
     train_seconds = 0.0
     if 0 in due:
         on_eval(due[0])
-    bar = tqdm(total=plan.epochs, desc="train (epochs)", disable=not progress, leave=False)
+    bar = progress_bar(total=plan.epochs, desc="train", unit="epoch", enabled=progress, leave=False)
     try:
         for epoch in range(1, plan.epochs + 1):
             t0 = time.perf_counter()
@@ -122,13 +122,13 @@ def train_bc(
                 steps += 1
                 total += loss.item()
             losses.append(total / max(len(batches), 1))
+            if not math.isfinite(losses[-1]):
+                raise EvalkitError(f"training loss is {losses[-1]} in epoch {epoch} (by optimiser step {steps}); "
+                                   "no record written")
             train_seconds += time.perf_counter() - t0
             bar.update(1)
             bar.set_postfix(loss=f"{losses[-1]:.4f}", steps=steps)
             if epoch in due:
-                if not math.isfinite(losses[-1]):
-                    raise EvalkitError(f"training loss is {losses[-1]} at epoch {epoch} (step {steps}): the "
-                                       "embeddings, proprioception or actions hold non-finite values")
                 on_eval(due[epoch])
     finally:
         bar.close()
