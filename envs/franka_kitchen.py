@@ -344,8 +344,12 @@ class FrankaKitchenTaskEnv(TaskEnv):
         return self.data.qpos[:9].astype(np.float32)
 
     def observation(self) -> np.ndarray:
-        """``qpos ++ qvel`` of the whole model (for experts), noise-free."""
-        return np.concatenate([self.data.qpos, self.data.qvel]).astype(np.float64)
+        """``qpos ++ qvel`` of the whole model, noise-free, then the reset's desk shift (3).
+
+        The desk shift moves every kitchen object in the world but no joint, so without it a
+        state-based policy (``backbone=state``) could not tell where the handles and switches are.
+        """
+        return np.concatenate([self.data.qpos, self.data.qvel, self.desk_shift]).astype(np.float64)
 
     # --- state ---------------------------------------------------------------------------
     def get_state(self) -> np.ndarray:

@@ -61,7 +61,7 @@ def benchmark_id(suite: Suite, camera: str, render: RenderSettings, protocol: Pr
         diffs.pop("precision", None)
         if diffs:
             proto += "(" + ",".join(f"{k}={v}" for k, v in sorted(diffs.items())) + ")"
-    rendered = inputs == "pixels"
+    rendered = inputs == "pixels"  # else what the policy reads instead, e.g. state-oracle-v2
     parts = [suite.benchmark_tag(), f"cam={camera if rendered else 'none'}",
              f"render={suite.render_tag(render) if rendered else 'none'}", f"protocol={proto}",
              f"settings={settings_hash(protocol, policy)}"]
@@ -110,7 +110,8 @@ class CellSpec:
     @property
     def bench_id(self) -> str:
         bid = benchmark_id(self.suite, self.camera, self.render, self.protocol, self.reference_protocol,
-                           self.backbone.precision, self.backbone.inputs, self.policy)
+                           self.backbone.precision,
+                           self.backbone.inputs if self.backbone.inputs == "pixels" else self.backbone.arch, self.policy)
         return f"{bid}|demos={self.demo_source}"
 
     def cell(self) -> dict[str, Any]:

@@ -7,8 +7,8 @@ qvel, TriFinger's fingertips, cube pose and goal) beside the proprioception. It 
 cloning and evaluation apart from vision: a task whose BC-from-state success is far below its
 expert's has a problem that no backbone can be blamed for.
 
-Records name it plainly (``backbone.inputs: state``, ``cam=none|render=none`` in the benchmark
-id), and ``evalkit report`` keeps it out of every table of vision backbones.
+Records name it plainly (``backbone.inputs: state``; ``cam=none|render=none|inputs=state-oracle-v2``
+in the benchmark id), and ``evalkit report`` keeps it out of every table of vision backbones.
 """
 
 from __future__ import annotations
@@ -22,7 +22,9 @@ from evalkit.backbones.base import Backbone, Preprocessing, WeightsInfo
 from evalkit.backbones.registry import register_backbone
 from evalkit.errors import EvalkitError
 
-STATE_ORACLE_VERSION = 1
+STATE_ORACLE_VERSION = 2
+"""Bumped when a suite's observation changes (2: Franka Kitchen's includes the desk shift); part of
+the oracle's architecture name, so of its benchmark ids and records."""
 
 
 class StateOracle(Backbone):
@@ -32,7 +34,7 @@ class StateOracle(Backbone):
 
     def __init__(self, **kwargs: Any):
         super().__init__(
-            name="state", arch="state-oracle", embed_dim=0, preprocessing=Preprocessing(),
+            name="state", arch=f"state-oracle-v{STATE_ORACLE_VERSION}", embed_dim=0, preprocessing=Preprocessing(),
             weights=WeightsInfo(source="none: the simulator's state observation",
                                 sha256=hashlib.sha256(f"evalkit-state-oracle-v{STATE_ORACLE_VERSION}".encode())
                                 .hexdigest(),
