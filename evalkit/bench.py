@@ -14,7 +14,8 @@ machine, and quote the machine with the figures.
   and whether the frames vary (all-black frames are a known trap of headless rendering).
 - ``embed``: a backbone embedding the same seeded random images in fp32 and in bf16
   autocast; images per second, the ratio, the cosine similarity between the fp32 and the
-  bf16 embeddings, a warning where bf16 is the slower one (a CPU without native bf16), and
+  bf16 embeddings (non-finite embeddings, e.g. from NaN weights, are an error, not a NaN cosine), a
+  warning where bf16 is the slower one (a CPU without native bf16), and
   what ``precision=auto`` (the quick protocol's precision) picks on this machine and why.
 """
 
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from evalkit.errors import EvalkitError, UnknownNameError
+from evalkit.errors import EvalkitError, NonFiniteError, UnknownNameError
 
 USAGE = """usage: python -m evalkit bench <benchmark> [key=value ...]
 
@@ -37,6 +38,10 @@ benchmarks:
           [width=224] [height=224] [offsamples=4 (of the defaults variant)] [backend=egl|osmesa] [seed=0]
   embed   images/s of a backbone in fp32 and bf16, and their embeddings' cosine similarity:
           [backbone=random_vit_s16] [weights=random|<path>] [images=64] [batch=32] [seed=0]
+
+examples:
+  python -m evalkit bench render suite=franka_kitchen frames=20
+  python -m evalkit bench embed backbone=random_vit_s16 images=64
 """
 
 RENDER_KEYS = ("suite", "task", "camera", "frames", "width", "height", "offsamples", "backend", "seed")
@@ -189,6 +194,13 @@ def bench_embed(opts: dict[str, str]) -> list[str]:
         t0 = time.perf_counter()
         out = model.embed(images)
         results[precision] = (n / (time.perf_counter() - t0), out)
+    for precision, (_, out) in results.items():  # NaN weights give NaN embeddings: a cosine of nan, not a figure
+        bad = ~torch.isfinite(out.float())
+        if bool(bad.any()):
+            rows = int(bad.reshape(bad.shape[0], -1).any(dim=1).sum())
+            raise NonFiniteError(f"bench embed: backbone {name} (weights {model.weights.source}) gives non-finite "
+                                 f"embeddings in {precision}: {rows} of {n} images embed to NaN or inf values; "
+                                 f"no figures printed (check the weights)")
     cos = torch.nn.functional.cosine_similarity(results["fp32"][1], results["bf16"][1], dim=1)
     lines = [f"embed benchmark: {name} ({model.arch}, weights {model.weights.source}), {n} seeded random "
              f"uint8 images at {size}x{size}, batch {batch}, {torch.get_num_threads()} threads", "",

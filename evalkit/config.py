@@ -8,14 +8,20 @@ protocol file, and the result is what a run record stores.
 
 from __future__ import annotations
 
+import math
+import re
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
 
-from omegaconf import DictConfig, OmegaConf
+from evalkit.errors import EvalkitError, ValueRangeError
 
-from evalkit.errors import EvalkitError
-from evalkit.render import RenderSettings
-from evalkit.policies.bc import BCPolicyConfig
+if TYPE_CHECKING:  # imported where used, so that the CLI's checks (RULES) import neither torch, nor
+    # numpy, nor omegaconf: the policy module imports torch, evalkit.render numpy
+    from omegaconf import DictConfig
+
+    from evalkit.policies.bc import BCPolicyConfig
+    from evalkit.render import RenderSettings
 
 
 SAMPLINGS = ("shuffle", "replacement")
@@ -200,6 +206,8 @@ class ProtocolConfig:
 
 
 def _typed(schema: type, node: Any, what: str) -> Any:
+    from omegaconf import OmegaConf
+
     try:
         merged = OmegaConf.merge(OmegaConf.structured(schema), node)
         return OmegaConf.to_object(merged)
@@ -220,6 +228,8 @@ def resolve_protocol(protocol: DictConfig | dict, suite_cfg: DictConfig | dict |
         task: With a task, its ``protocols.<name>.tasks.<task>`` section (where an original
             protocol differs per task, e.g. TriFinger's move_cube) is merged over the suite's.
     """
+    from omegaconf import DictConfig, OmegaConf
+
     proto = OmegaConf.create(OmegaConf.to_container(protocol, resolve=True) if isinstance(protocol, DictConfig)
                              else protocol)
     per_suite = {}
@@ -236,6 +246,10 @@ def resolve_protocol(protocol: DictConfig | dict, suite_cfg: DictConfig | dict |
 
 def policy_config(node: DictConfig | dict) -> BCPolicyConfig:
     """The policy group's node as a :class:`BCPolicyConfig` (its ``name`` key is dropped)."""
+    from omegaconf import OmegaConf
+
+    from evalkit.policies.bc import BCPolicyConfig
+
     data = OmegaConf.to_container(OmegaConf.create(node), resolve=True)
     data.pop("name", None)
     return _typed(BCPolicyConfig, data, "policy")
@@ -243,6 +257,10 @@ def policy_config(node: DictConfig | dict) -> BCPolicyConfig:
 
 def render_settings(node: DictConfig | dict, protocol: ProtocolConfig) -> RenderSettings:
     """Render settings from the ``render`` node; null width/height take the protocol's size."""
+    from omegaconf import OmegaConf
+
+    from evalkit.render import RenderSettings
+
     data = OmegaConf.to_container(OmegaConf.create(node), resolve=True)
     data["width"] = data.get("width") or protocol.render_size
     data["height"] = data.get("height") or protocol.render_size
@@ -262,3 +280,169 @@ def protocol_differences(protocol: ProtocolConfig, reference: ProtocolConfig) ->
 
     a, b = flat(protocol.as_dict()), flat(reference.as_dict())
     return {k: v for k, v in a.items() if k not in ("name", "description") and b.get(k) != v}
+
+
+# --- range checks: every value the command line or the Python API can set, checked before any work ---
+
+MIN_RENDER_SIZE = 16
+"""Smallest render width, height or protocol render size (pixels): one ViT patch. Smaller frames
+carry no usable image (``render.width=7`` is a typo, not a setting); tests render at 64."""
+MAX_RENDER_SIZE = 4096
+"""Largest render width, height or protocol render size (pixels)."""
+MAX_SEED = 2**31 - 1
+"""Largest run seed: episode seeds add the episode index (and the epoch), and must stay inside the
+32-bit seed range of the simulators' and NumPy's legacy generators."""
+
+
+@dataclass(frozen=True)
+class Rule:
+    """The valid values of one key: a type and an inclusive range (``low_open``: ``low`` excluded)."""
+
+    kind: str  # "int" or "float"
+    low: float | None = None
+    high: float | None = None
+    nullable: bool = False
+    low_open: bool = False
+
+    def describe(self) -> str:
+        """The valid range in words, e.g. ``an integer >= 1`` or ``a number in (0, 1]``."""
+        def num(x: float) -> str:
+            return str(int(x)) if float(x).is_integer() else f"{x:g}"
+
+        what = "an integer" if self.kind == "int" else "a number"
+        if self.low is not None and self.high is not None:
+            text = f"{what} in {'(' if self.low_open else '['}{num(self.low)}, {num(self.high)}]"
+        elif self.low is not None:
+            text = f"{what} {'>' if self.low_open else '>='} {num(self.low)}"
+        elif self.high is not None:
+            text = f"{what} <= {num(self.high)}"
+        else:
+            text = what
+        return text + (" or null" if self.nullable else "")
+
+    def check(self, key: str, value: Any) -> None:
+        """Raise :class:`~evalkit.errors.ValueRangeError` naming ``key`` unless ``value`` is valid."""
+        if value is None and self.nullable:
+            return
+        ok = isinstance(value, int) and not isinstance(value, bool)
+        if self.kind == "float":
+            ok = (ok or isinstance(value, float)) and math.isfinite(value)
+        if ok and self.low is not None:
+            ok = value > self.low if self.low_open else value >= self.low
+        if ok and self.high is not None:
+            ok = value <= self.high
+        if not ok:
+            raise ValueRangeError(key, value, self.describe())
+
+
+RULES: dict[str, Rule] = {
+    "seed": Rule("int", 0, MAX_SEED),
+    "n": Rule("int", 1, nullable=True),  # demos: episodes to record
+    "num_envs": Rule("int", 1, nullable=True),
+    "render.width": Rule("int", MIN_RENDER_SIZE, MAX_RENDER_SIZE, nullable=True),
+    "render.height": Rule("int", MIN_RENDER_SIZE, MAX_RENDER_SIZE, nullable=True),
+    "render.offsamples": Rule("int", 0),
+    "video.episodes": Rule("int", 1),
+    "video.fps": Rule("int", 1),
+    "protocol.demos": Rule("int", 1),
+    "protocol.render_size": Rule("int", MIN_RENDER_SIZE, MAX_RENDER_SIZE),
+    "protocol.crop_pct": Rule("float", 0, 1, low_open=True),
+    "protocol.train.length": Rule("int", 1),
+    "protocol.train.batch_size": Rule("int", 1),
+    "protocol.train.lr": Rule("float", 0, low_open=True),
+    "protocol.train.weight_decay": Rule("float", 0),
+    "protocol.train.eval_every": Rule("int", 0),
+    "protocol.train.eval_offset": Rule("int", 0),
+    "protocol.eval.episodes": Rule("int", 1),
+}
+"""Dotted key (as on the command line) -> its valid values. The one table :func:`validate` and the
+CLI's check of ``key=value`` arguments (:func:`check_override`) read."""
+
+_ABSENT = object()
+
+
+def _lookup(node: Any, key: str) -> Any:
+    for part in key.split("."):  # a DictConfig is a Mapping too
+        if not isinstance(node, Mapping) or part not in node:
+            return _ABSENT
+        node = node[part]
+    return node
+
+
+def validate(cfg: Any = None, protocol: ProtocolConfig | None = None) -> None:
+    """Range-check a configuration before any work starts.
+
+    Args:
+        cfg: A composed configuration (the CLI's Hydra config, or a plain dict of the same
+            shape: ``{"seed": 0, "render": {"width": 64}, "protocol": {"demos": 5}}``); keys
+            that are absent are not checked.
+        protocol: A resolved protocol (:func:`resolve_protocol`): its fields are checked
+            against the ``protocol.*`` rules, then :meth:`TrainConfig.check`.
+
+    Raises:
+        ValueRangeError: one line naming the first bad key, its valid range and the value.
+        EvalkitError: a protocol's train or eval setting that is not one of its choices.
+
+    Example:
+        >>> validate({"seed": 1.5})
+        Traceback (most recent call last):
+        evalkit.errors.ValueRangeError: seed must be an integer in [0, 2147483647], got 1.5
+    """
+    if cfg is not None:
+        for key, rule in RULES.items():
+            value = _lookup(cfg, key)
+            if value is not _ABSENT:
+                rule.check(key, value)
+    if protocol is not None:
+        data = protocol.as_dict()
+        for key, rule in RULES.items():
+            if key.startswith("protocol."):
+                value = _lookup(data, key[len("protocol."):])
+                if value is not _ABSENT:
+                    rule.check(key, value)
+        protocol.train.check()
+        if protocol.eval.seed_mode not in SEED_MODES:
+            raise EvalkitError(f"protocol.eval.seed_mode must be one of {', '.join(SEED_MODES)}, "
+                               f"got '{protocol.eval.seed_mode}'")
+
+
+_INT = re.compile(r"[+-]?\d[\d_]*")
+
+
+def parse_override_value(text: str) -> list[Any]:
+    """The value(s) of a command-line ``key=value`` as Hydra reads them (``1.5``: float; ``abc``:
+    string; ``null``: None; ``a,b``: a sweep of two). Lists, dicts and sweep functions
+    (``[..]``, ``{..}``, ``range(..)``) give ``[]``: they are checked once composed."""
+    text = text.strip()
+    if any(c in text for c in "[]{}()$"):
+        return []
+    out: list[Any] = []
+    for item in text.split(","):
+        item = item.strip()
+        if len(item) >= 2 and item[0] == item[-1] and item[0] in "'\"":
+            out.append(item[1:-1])
+        elif item.lower() == "null":
+            out.append(None)
+        elif item.lower() in ("true", "false"):
+            out.append(item.lower() == "true")
+        elif _INT.fullmatch(item):
+            out.append(int(item))
+        else:
+            try:
+                out.append(float(item))
+            except ValueError:
+                out.append(item)
+    return out
+
+
+def check_override(key: str, text: str) -> None:
+    """Range-check one command-line ``key=value`` (every value of a sweep) against :data:`RULES`.
+
+    Raises:
+        ValueRangeError: the value is not valid for ``key``.
+    """
+    rule = RULES.get(key)
+    if rule is None:
+        return
+    for value in parse_override_value(text):
+        rule.check(key, value)

@@ -39,11 +39,11 @@ def test_list(tmp_path):
     ("backbone=nope", ["unknown backbone 'nope'", "random_vit_s16"]),
     ("suite=nope", ["unknown suite 'nope'", "metaworld"]),
     ("protocol=nope", ["unknown protocol 'nope'", "paper, quick"]),
-    ("task=nope", ["unknown metaworld task 'nope'", "drawer-open"]),
-    ("camera=nope", ["unknown metaworld camera 'nope'", "top_cap2"]),
+    ("suite=metaworld task=nope", ["unknown metaworld task 'nope'", "drawer-open"]),
+    ("suite=metaworld camera=nope", ["unknown metaworld camera 'nope'", "top_cap2"]),
 ])
 def test_unknown_names_are_one_line_errors(tmp_path, override, words):
-    out = evalkit("run", override, f"results_dir={tmp_path / 'res'}", home=tmp_path, cwd=tmp_path)
+    out = evalkit("run", *override.split(), f"results_dir={tmp_path / 'res'}", home=tmp_path, cwd=tmp_path)
     assert out.returncode != 0
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, out.stderr
