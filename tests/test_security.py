@@ -4,7 +4,6 @@ clear one-line weights errors, files created with the umask's mode."""
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import pickle
@@ -14,10 +13,8 @@ import subprocess
 import sys
 import tempfile
 import textwrap
-import threading
 import time
 import warnings
-from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import pytest
@@ -25,27 +22,6 @@ import pytest
 from evalkit.errors import CheckpointError, EvalkitError
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-class _QuietHandler(SimpleHTTPRequestHandler):
-    def log_message(self, *args):
-        pass
-
-
-@pytest.fixture
-def server(tmp_path):
-    """An HTTP server on 127.0.0.1 serving ``tmp_path/served`` (it normalises ``..`` as a hub could not be trusted to)."""
-    served = tmp_path / "served"
-    served.mkdir()
-    srv = ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_QuietHandler, directory=str(served)))
-    thread = threading.Thread(target=srv.serve_forever, daemon=True)
-    thread.start()
-    try:
-        yield served, f"http://127.0.0.1:{srv.server_address[1]}"
-    finally:
-        srv.shutdown()
-        srv.server_close()
-        thread.join(timeout=5)
 
 
 @pytest.fixture

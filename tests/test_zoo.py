@@ -598,31 +598,6 @@ def test_safetensors_read_whatever_the_suffix(tmp_path):
 # ---- weights sources: local HTTP server, unreachable URL, offline ------------------------------------
 
 
-class _QuietHandler(__import__("http.server").server.SimpleHTTPRequestHandler):
-    def log_message(self, *args):  # keep pytest output clean
-        pass
-
-
-@pytest.fixture
-def server(tmp_path):
-    """A real HTTP server on 127.0.0.1 serving ``tmp_path/served``; yields (folder, base URL)."""
-    import functools
-    import threading
-    from http.server import ThreadingHTTPServer
-
-    served = tmp_path / "served"
-    served.mkdir()
-    srv = ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_QuietHandler, directory=str(served)))
-    thread = threading.Thread(target=srv.serve_forever, daemon=True)
-    thread.start()
-    try:
-        yield served, f"http://127.0.0.1:{srv.server_address[1]}"
-    finally:
-        srv.shutdown()
-        srv.server_close()
-        thread.join(timeout=5)
-
-
 @pytest.fixture
 def home(tmp_path, monkeypatch) -> Path:
     monkeypatch.setenv("EVALKIT_HOME", str(tmp_path / "home"))
