@@ -504,6 +504,9 @@ class AdroitSuite(Suite):
     """CortexBench's Adroit tasks (pen, relocate) on Gymnasium-Robotics' Adroit models."""
 
     name: ClassVar[str] = "adroit"
+    # gymnasium-robotics prints a notice about its Adroit v1 reward functions on import
+    # (Franka Kitchen imports it too); only Adroit's runs need to see it
+    import_notices: ClassVar[tuple[str, ...]] = ("gymnasium_robotics",)
     tasks: ClassVar[tuple[str, ...]] = tuple(TASKS)
     cameras: ClassVar[tuple[str, ...]] = ("vil_camera", "fixed")
     default_camera: ClassVar[str] = "vil_camera"

@@ -172,6 +172,9 @@ class Suite(abc.ABC):
     what selects the "highest" evaluation)."""
     lower_is_better: ClassVar[tuple[str, ...]] = ()
     """Metrics where a smaller value is better (e.g. a distance): never maximised."""
+    import_notices: ClassVar[tuple[str, ...]] = ()
+    """Keys of ``farama_notifications`` entries (notices printed when a simulator package is
+    imported) that concern only this suite: commands that run none of its tasks drop them."""
 
     # --- names -------------------------------------------------------------------------
     def check_task(self, task: str) -> str:

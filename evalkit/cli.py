@@ -353,14 +353,20 @@ def prevalidate(overrides: list[str], cmd: str | None = None) -> None:
 
 
 def quiet_unused_notices(suites: Iterable[str]) -> None:
-    """Keep gymnasium-robotics' import-time notice about its Adroit v1 reward functions off the
-    output of commands that run no Adroit task.
+    """Keep simulator packages' import-time notices that concern other suites off the output.
 
-    ``import gymnasium_robotics`` (Franka Kitchen's simulator too) prints that multi-line notice
-    to stderr from its ``farama_notifications`` entry (a print, not a warning, so no warnings
-    filter catches it); it concerns only Adroit, so it is dropped unless ``adroit`` runs.
+    A package may print a multi-line notice when imported, from its ``farama_notifications``
+    entry (a print, not a warning, so no warnings filter catches it): gymnasium-robotics' about
+    its Adroit v1 reward functions, printed for Franka Kitchen too. Each suite names the notices
+    that concern only it (:attr:`Suite.import_notices`); those of suites not in ``suites`` are
+    dropped.
     """
-    if "adroit" in set(suites):
+    from evalkit.envs import get_suite_class, list_suites
+
+    running = set(suites)
+    unused = {key for name in list_suites() if name not in running for key in get_suite_class(name).import_notices}
+    unused -= {key for name in running & set(list_suites()) for key in get_suite_class(name).import_notices}
+    if not unused:
         return
     try:
         import farama_notifications
@@ -368,7 +374,8 @@ def quiet_unused_notices(suites: Iterable[str]) -> None:
         return
     notes = getattr(farama_notifications, "notifications", None)
     if isinstance(notes, dict):
-        notes.pop("gymnasium_robotics", None)
+        for key in unused:
+            notes.pop(key, None)
 
 
 def _register_configs() -> None:
