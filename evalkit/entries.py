@@ -20,12 +20,12 @@ import logging
 import os
 import zipfile
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from evalkit.errors import NonFiniteError
-from evalkit.fileio import atomic_write_bytes
+from evalkit.fileio import atomic_write_bytes, npy_bytes
 
 log = logging.getLogger(__name__)
 
@@ -49,12 +49,6 @@ def _describe(arrays: dict[str, np.ndarray]) -> dict[str, Any]:
     return {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()}
 
 
-def _npy_bytes(array: np.ndarray) -> bytes:
-    buf = io.BytesIO()
-    np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
-    return buf.getvalue()
-
-
 def _npz_bytes(arrays: dict[str, np.ndarray], compressed: bool) -> bytes:
     buf = io.BytesIO()
     (np.savez_compressed if compressed else np.savez)(buf, **arrays)
@@ -71,7 +65,7 @@ def _save(path: Path, data: bytes, arrays: dict[str, np.ndarray]) -> Path:
 def save_checked_npy(path: str | os.PathLike, array: np.ndarray) -> Path:
     """Save one array as ``.npy`` with its checksum sidecar, atomically."""
     array = np.ascontiguousarray(array)
-    return _save(Path(path), _npy_bytes(array), {"array": array})
+    return _save(Path(path), npy_bytes(array), {"array": array})
 
 
 def save_checked_npz(path: str | os.PathLike, compressed: bool = False, **arrays: np.ndarray) -> Path:
@@ -166,18 +160,3 @@ def _problem(path: Path, kind: str, finite: bool) -> Any:
             if a.dtype.kind in "fc" and a.size and not np.isfinite(a).all():
                 return f"{'the array' if kind == 'npy' else name} holds NaN or inf"
     return arrays["array"] if kind == "npy" else arrays
-
-
-def get_or_make(path: str | os.PathLike, make: Callable[[], np.ndarray], lock: Callable[[Path], Any]) -> np.ndarray:
-    """A verified ``.npy`` entry, made by ``make()`` under ``lock(path)`` when missing or bad."""
-    path = Path(path)
-    found = load_checked(path)
-    if found is not None:
-        return found
-    with lock(path):
-        found = load_checked(path)
-        if found is not None:
-            return found
-        array = np.asarray(make())
-        save_checked_npy(path, array)
-    return array

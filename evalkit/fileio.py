@@ -212,22 +212,18 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
     return atomic_write_bytes(path, text.encode())
 
 
-def atomic_save_npz(path: str | os.PathLike, compressed: bool = False, **arrays: Any) -> Path:
-    """Save arrays as an ``.npz`` (zip-compressed when ``compressed``), atomically."""
+def npy_bytes(array: Any) -> bytes:
+    """One array in ``.npy`` format (no pickled objects)."""
     import numpy as np
 
     buf = io.BytesIO()
-    (np.savez_compressed if compressed else np.savez)(buf, **arrays)
-    return atomic_write_bytes(path, buf.getvalue())
+    np.save(buf, np.ascontiguousarray(array), allow_pickle=False)
+    return buf.getvalue()
 
 
 def atomic_save_npy(path: str | os.PathLike, array: Any) -> Path:
     """Save one array as ``.npy``, atomically."""
-    import numpy as np
-
-    buf = io.BytesIO()
-    np.save(buf, np.ascontiguousarray(array))
-    return atomic_write_bytes(path, buf.getvalue())
+    return atomic_write_bytes(path, npy_bytes(array))
 
 
 _READ_ONLY = (errno.EACCES, errno.EPERM, errno.EROFS)
