@@ -88,16 +88,15 @@ class TrainConfig:
     eval_at_end: bool = True
 
     def check(self) -> None:
-        """Raise :class:`EvalkitError` naming the first bad field."""
+        """Raise :class:`EvalkitError` naming the first bad field (numbers: the ranges in :data:`RULES`)."""
         if self.unit not in ("epoch", "step"):
             raise EvalkitError(f"protocol.train.unit must be epoch or step, got '{self.unit}'")
         if self.sampling not in SAMPLINGS:
             raise EvalkitError(f"protocol.train.sampling must be one of {', '.join(SAMPLINGS)}, got '{self.sampling}'")
-        for key in ("length", "batch_size"):
-            if getattr(self, key) < 1:
-                raise EvalkitError(f"protocol.train.{key} must be >= 1, got {getattr(self, key)}")
-        if self.eval_every < 0 or self.eval_offset < 0:
-            raise EvalkitError("protocol.train.eval_every and eval_offset must be >= 0")
+        for key, value in asdict(self).items():
+            rule = RULES.get(f"protocol.train.{key}")
+            if rule is not None:
+                rule.check(f"protocol.train.{key}", value)
 
     def batches_per_epoch(self, n_samples: int) -> int:
         """Optimiser steps in one epoch over ``n_samples`` (a last minibatch of one sample is
