@@ -659,7 +659,27 @@ def _hydra_main() -> None:
             print(f"evalkit: error: {exc}", file=sys.stderr, flush=True)
             raise SystemExit(2)
 
-    app()
+    started = time.time()
+    try:
+        app()
+    except SystemExit as exc:
+        if exc.code not in (0, None) and _is_multirun(sys.argv[1:]):
+            _report_unfinished(sys.argv[1:], started)
+        raise
+
+
+def _is_multirun(argv: list[str]) -> bool:
+    return any(a in ("-m", "--multirun") for a in argv)
+
+
+def _report_unfinished(argv: list[str], since: float) -> None:
+    """After a failed sweep: name every cell whose worker died before writing its record."""
+    from evalkit.sweep import report_unfinished
+
+    values = [a.split("=", 1)[1] for a in argv if a.startswith("results_dir=")]
+    dirs = [d for v in values for d in v.split(",")] or ["./results"]  # conf/config.yaml's default
+    for line in report_unfinished(dirs, since):
+        print(f"evalkit: {line}", file=sys.stderr, flush=True)
 
 
 def version_text() -> str:

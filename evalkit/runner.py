@@ -233,7 +233,16 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
         record = load_record(path)
         record["_reused"] = True
         return record
+    from evalkit.records import cell_id
+    from evalkit.sweep import running_marker
 
+    readable = {k: v for k, v in spec.cell().items() if k in ("suite", "task", "camera", "backbone", "protocol", "seed")}
+    with running_marker(spec.results_dir, cell_id(spec.cell()), readable):  # a killed worker leaves it: the sweep names the cell
+        return _run_new_cell(spec, path)
+
+
+def _run_new_cell(spec: CellSpec, path: Path) -> dict[str, Any]:
+    """Run ``spec`` and write its record at ``path``."""
     suite, task = spec.suite, spec.task
     task_spec = suite.task_spec(task)
     times = {"demos": 0.0, "render": 0.0, "embed": 0.0, "train": 0.0, "rollout": 0.0}

@@ -4,6 +4,9 @@ A sweep is a Hydra multirun (``python -m evalkit run -m ... seed=0,1,2,3``); eve
 one ``run`` and every cell one record, so a sweep that dies is resumed by starting it
 again: finished cells are reused (their records are written by temporary file + rename),
 and :func:`clean_stale_tmp` removes the temporary files a killed writer left behind.
+While a cell runs, :func:`running_marker` keeps a small file under ``<results_dir>/runs/.running``
+naming it and its process; a worker killed mid-cell (OOM killer, ``kill -9``, a lost node) leaves
+that file, and :func:`report_unfinished` names the cell when the sweep fails.
 
 ``seeds=protocol`` expands, before Hydra starts, into ``seed=<the protocol's seeds>``: the
 ``seeds`` list of the suite config's ``protocols.<name>`` section, else of the protocol
@@ -16,12 +19,14 @@ from __future__ import annotations
 
 import fcntl
 import importlib.util
+import json
 import logging
 import os
 import stat
 import time
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator
 
 from evalkit.errors import EvalkitError
 
@@ -241,3 +246,85 @@ def _remove_if_unlocked(path: Path, now: float, min_age_s: float) -> bool:
         return True
     finally:
         os.close(fd)
+
+
+RUNNING_DIR = ".running"
+"""Folder under ``<results_dir>/runs`` of the markers of cells being run."""
+
+
+def _running_dir(results_dir: str | os.PathLike) -> Path:
+    return Path(results_dir) / "runs" / RUNNING_DIR
+
+
+@contextmanager
+def running_marker(results_dir: str | os.PathLike, cell_id: str, cell: dict[str, Any]) -> Iterator[Path]:
+    """Mark ``cell`` as being run by this process until the block ends.
+
+    The marker (``<results_dir>/runs/.running/<cell id>.json``: the cell, pid, host, start
+    time) is written atomically and removed when the block ends, with a record or with an
+    error that this process reports itself. Only a process that dies inside the block (a
+    killed sweep worker) leaves it behind, for :func:`report_unfinished`.
+    """
+    from evalkit.fileio import atomic_write_json, host_tag
+
+    path = _running_dir(results_dir) / f"{cell_id}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(path, {"cell": cell, "cell_id": cell_id, "pid": os.getpid(), "host": host_tag(),
+                             "started": time.time()})
+    try:
+        yield path
+    finally:
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError as exc:  # a read-only results folder cannot have got here; say so and go on
+            log.warning("cannot remove the running marker %s: %s", path, exc)
+
+
+def unfinished_cells(results_dir: str | os.PathLike, since: float = 0.0) -> list[dict[str, Any]]:
+    """Cells started at or after ``since`` whose process ended without finishing them.
+
+    A marker of a process still alive on this host is skipped (its cell is running). A
+    marker written on another host cannot be checked from here; it is listed with
+    ``"host"`` set, as a cell that has no record yet.
+    """
+    from evalkit.fileio import host_tag
+
+    folder = _running_dir(results_dir)
+    if not folder.is_dir():
+        return []
+    out = []
+    here = host_tag()
+    for p in sorted(folder.glob("*.json")):
+        try:
+            info = json.loads(p.read_text())
+            pid, host, started = int(info["pid"]), str(info["host"]), float(info["started"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # a marker being written, or not ours: nothing to say
+        if started < since or (host == here and _pid_alive(pid)):
+            continue
+        out.append({"cell_id": info.get("cell_id", p.stem), "cell": info.get("cell") or {}, "pid": pid,
+                    "host": host, "same_host": host == here})
+    return out
+
+
+def describe_cell(cell: dict[str, Any]) -> str:
+    """``suite/task [camera] backbone protocol seed N``: a cell as ``run`` prints it."""
+    if not cell:
+        return "?"
+    return (f"{cell.get('suite')}/{cell.get('task')} [{cell.get('camera')}] {cell.get('backbone')} "
+            f"{cell.get('protocol')} seed {cell.get('seed')}")
+
+
+def report_unfinished(results_dirs: Iterable[str | os.PathLike], since: float) -> list[str]:
+    """Lines naming the cells a failed sweep left without a record (printed by the CLI)."""
+    lines = []
+    for results_dir in results_dirs:
+        for u in unfinished_cells(results_dir, since):
+            how = (f"its worker (pid {u['pid']}) died" if u["same_host"]
+                   else f"started by pid {u['pid']} on {u['host']}, no record")
+            lines.append(f"unfinished cell {describe_cell(u['cell'])}: {how}")
+    if lines:
+        lines.append("run the same command again to complete them (finished cells are reused)")
+    return lines

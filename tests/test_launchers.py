@@ -4,12 +4,17 @@ submitit's local executor, and Ray when its plugin is installed."""
 from __future__ import annotations
 
 import importlib.util
+import json
+import os
+import signal
+import subprocess
+import time
 
 import pytest
 
 from evalkit.errors import EvalkitError
 from evalkit.sweep import check_launcher
-from sweep_helpers import SHRUNK, load, records, run_evalkit, shared_home
+from sweep_helpers import SHRUNK, env_for, evalkit_cmd, load, records, run_evalkit, shared_home
 
 
 def _compose(overrides: list[str]):
@@ -85,6 +90,46 @@ def test_local_process_pool_runs_a_sweep(tmp_path, tmp_path_factory, gl_backend)
     assert sorted(r["cell"]["seed"] for r in recs) == [0, 1]
     assert {r["config"]["launcher"]["name"] for r in recs} == {"joblib"}
     assert not list(res.rglob("*.tmp")) and not list(home.rglob("*.tmp"))
+
+
+@pytest.mark.sim
+@needs_joblib
+def test_a_killed_sweep_worker_is_named_and_the_rerun_completes_its_cell(tmp_path, tmp_path_factory, gl_backend):
+    home = shared_home(tmp_path_factory)
+    res = tmp_path / "res"
+    args = ["run", "-m", "launcher=joblib", "launcher.n_jobs=2", "launcher.torch_threads=1", *SHRUNK,
+            "seed=0,1", f"results_dir={res}"]
+    proc = subprocess.Popen(evalkit_cmd(*args), cwd=tmp_path, env=env_for(home), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    running = res / "runs" / ".running"
+    victim = None
+    try:
+        deadline = time.time() + 300
+        while victim is None and time.time() < deadline and proc.poll() is None:
+            for marker in running.glob("*seed1__*.json") if running.is_dir() else []:
+                try:
+                    victim = json.loads(marker.read_text())["pid"]
+                except (OSError, ValueError):
+                    continue  # being written
+            time.sleep(0.02)
+        assert victim is not None, "the seed-1 cell never started"
+        os.kill(victim, signal.SIGKILL)  # the worker dies inside the cell, as under the OOM killer
+        out, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=60)
+    assert proc.returncode != 0
+    assert (f"evalkit: unfinished cell metaworld/button-press-topdown [top_cap2] tiny_test quick seed 1: "
+            f"its worker (pid {victim}) died") in err, err[-3000:]
+    assert "run the same command again to complete them" in err
+    assert 1 not in [load(p)["cell"]["seed"] for p in records(res)]
+
+    again = run_evalkit(*args, home=home, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert sorted(load(p)["cell"]["seed"] for p in records(res)) == [0, 1]
+    assert not list(running.glob("*.json"))  # every cell finished: no marker left
+    assert "unfinished cell" not in again.stderr
 
 
 @pytest.mark.sim
