@@ -601,9 +601,10 @@ def cmd_demos(cfg: Any) -> None:
     suite, tasks = _suite_and_tasks(cfg)
     failures = []
     for task in tasks:
-        n = int(cfg.n or resolve_protocol(cfg.protocol, cfg.suite, explicit, task=task).demos)
+        task_protocol = resolve_protocol(cfg.protocol, cfg.suite, explicit, task=task)
+        n = int(cfg.n or task_protocol.demos)
         try:
-            demos = ensure_demos(suite, task, n, progress=_progress(cfg))
+            demos = ensure_demos(suite, task, n, progress=_progress(cfg), noise=task_protocol.demo_noise)
             means = ", ".join(f"{m} {sum(e.metrics[m] for e in demos.episodes) / max(len(demos.episodes), 1):.4g}"
                               for m in suite.metrics)
             print(f"{suite.name}/{task}: expert success {len(demos.episodes)}/{demos.attempts} "

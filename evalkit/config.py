@@ -185,6 +185,12 @@ class ProtocolConfig:
         interpolation: The resize interpolation the original pipeline uses (TriFinger's
             ``vit_transforms``: ``bicubic``), over the backbone's own; ``None`` keeps the
             backbone's (``backbone.interpolation=`` overrides both).
+        demo_noise: Standard deviation of Gaussian noise added to every action the expert
+            executes while its demos are recorded (action units, then clipped to the action
+            space); the demos store the expert's own, noise-free action as the label, at the
+            states the noisy rollout visited (DART, Laskey et al. 2017). 0 (every shipped
+            protocol): noise-free demos. Demos with noise are stored and named apart
+            (``<expert>+noise<sigma>``).
         train: Optimisation.
         eval: Rollouts.
     """
@@ -196,12 +202,20 @@ class ProtocolConfig:
     crop_pct: float = 0.875
     precision: str = "fp32"
     interpolation: str | None = None
+    demo_noise: float = 0.0
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
 
     def as_dict(self) -> dict[str, Any]:
-        """Plain data for records."""
-        return asdict(self)
+        """Plain data for records.
+
+        ``demo_noise`` appears only when it is set: a protocol without it has the record cell,
+        settings hash and benchmark id it had before the setting existed.
+        """
+        out = asdict(self)
+        if not self.demo_noise:
+            out.pop("demo_noise")
+        return out
 
 
 def _typed(schema: type, node: Any, what: str) -> Any:
@@ -346,6 +360,7 @@ RULES: dict[str, Rule] = {
     "protocol.demos": Rule("int", 1),
     "protocol.render_size": Rule("int", MIN_RENDER_SIZE, MAX_RENDER_SIZE),
     "protocol.crop_pct": Rule("float", 0, 1, low_open=True),
+    "protocol.demo_noise": Rule("float", 0, 1),
     "protocol.train.length": Rule("int", 1),
     "protocol.train.batch_size": Rule("int", 1),
     "protocol.train.lr": Rule("float", 0, low_open=True),

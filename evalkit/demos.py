@@ -113,6 +113,18 @@ class DemoSet:
         }
 
 
+NOISE_STREAM = 0x6E6F6973
+"""Second word of the execution-noise generator's seed, ``default_rng([episode seed, NOISE_STREAM])``:
+the noise of an episode depends only on its seed, and is independent of the env's own draws."""
+
+
+def demo_expert_name(expert_name: str, noise: float = 0.0) -> str:
+    """The name demos are stored and recorded under: the expert's, plus ``+noise<sigma>`` with noise."""
+    if noise < 0:
+        raise EvalkitError(f"demo noise must be >= 0, got {noise}")
+    return f"{expert_name}+noise{noise:g}" if noise else expert_name
+
+
 def demo_path(suite: Suite, task: str, expert_name: str) -> Path:
     """Where the demos of ``task`` live under ``EVALKIT_HOME``."""
     return inside(subdir("demos", suite.name, suite.benchmark_tag(), task), f"{expert_name}.npz", what="demo file")
@@ -163,18 +175,29 @@ def load_demos(path: Path) -> DemoSet | None:
         return None
 
 
-def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int) -> Episode:
-    """Run the expert for one full episode from ``reset(seed)``."""
+def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int, noise: float = 0.0) -> Episode:
+    """Run the expert for one full episode from ``reset(seed)``.
+
+    With ``noise`` > 0 the env executes the expert's action plus ``N(0, noise^2)`` per entry
+    (clipped to the action space, drawn from ``default_rng([seed, NOISE_STREAM])``), while the
+    episode stores the expert's own action: the label at each state the noisy rollout visited.
+    """
     spec = suite.task_spec(task)
     env.reset(seed)
     expert.reset(env)
+    rng = np.random.default_rng([int(seed), NOISE_STREAM]) if noise else None
+    low, high = np.asarray(spec.action_low, np.float32), np.asarray(spec.action_high, np.float32)
     states, actions, proprio, steps = [], [], [], []
     for _ in range(spec.horizon):
         states.append(env.get_state())
         proprio.append(env.proprio())
         a = np.asarray(expert.act(env), dtype=np.float32)
         actions.append(a)
-        steps.append(env.step(a))
+        if rng is not None:
+            executed = np.clip(a + noise * rng.standard_normal(a.shape), low, high).astype(np.float32)
+        else:
+            executed = a
+        steps.append(env.step(executed))
     return Episode(
         seed,
         np.stack(states).astype(np.float64),
@@ -185,8 +208,11 @@ def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int) ->
 
 
 def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | None = None,
-                 progress: bool = True) -> DemoSet:
+                 progress: bool = True, noise: float = 0.0) -> DemoSet:
     """The first ``n`` demos of ``task``, recording (or extending) the stored file as needed.
+
+    ``noise``: the execution noise of :func:`record_episode` (``protocol.demo_noise``); demos
+    with noise are stored under their own name (:func:`demo_expert_name`).
 
     Raises:
         EvalkitError: the expert kept fewer than ``n`` episodes in ``max_attempts_factor * n`` tries
@@ -195,9 +221,10 @@ def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | Non
     if max_attempts_factor is None:
         max_attempts_factor = suite.demo_attempts_factor(task)
     expert = suite.make_expert(task)
-    path = demo_path(suite, task, expert.name)
+    name = demo_expert_name(expert.name, noise)
+    path = demo_path(suite, task, name)
     with file_lock(path):
-        demos = load_demos(path) or DemoSet(suite.name, task, expert.name, suite.benchmark_tag(), [], 0)
+        demos = load_demos(path) or DemoSet(suite.name, task, name, suite.benchmark_tag(), [], 0)
         if len(demos.episodes) >= n:
             return demos.head(n)
         env = suite.make_env(task, render=None)
@@ -207,7 +234,7 @@ def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | Non
                            unit="demo", enabled=progress, leave=False)
         try:
             while len(demos.episodes) < n and demos.attempts < limit:
-                ep = record_episode(suite, env, expert, task, DEMO_SEED_BASE + demos.attempts)
+                ep = record_episode(suite, env, expert, task, DEMO_SEED_BASE + demos.attempts, noise=noise)
                 demos.attempts += 1
                 if suite.keep_demo(ep.metrics):
                     demos.episodes.append(ep)

@@ -105,7 +105,11 @@ class CellSpec:
         trained on another expert's demos get another benchmark id and are never reused or
         averaged with these.
         """
-        return "external" if self.demos_path else self.suite.make_expert(self.task).name
+        from evalkit.demos import demo_expert_name
+
+        if self.demos_path:
+            return "external"
+        return demo_expert_name(self.suite.make_expert(self.task).name, self.protocol.demo_noise)
 
     @property
     def bench_id(self) -> str:
@@ -252,11 +256,15 @@ def _run_new_cell(spec: CellSpec, path: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     cache = EmbeddingCache(progress=spec.progress)
     state_oracle = spec.backbone.inputs == "state"
+    if spec.demos_path and spec.protocol.demo_noise:
+        raise EvalkitError("protocol.demo_noise applies to the demos evalkit's expert records; "
+                           "drop it, or drop demos_path=")
     if state_oracle and spec.demos_path:
         raise EvalkitError("backbone=state reads the simulator states of evalkit's own demos; "
                            "drop demos_path= (external demo files hold frames, not states)")
     if state_oracle:  # the simulator's observation at every stored state; nothing rendered
-        demos = ensure_demos(suite, task, spec.protocol.demos, progress=spec.progress)
+        demos = ensure_demos(suite, task, spec.protocol.demos, progress=spec.progress,
+                             noise=spec.protocol.demo_noise)
         times["demos"] = time.perf_counter() - t0
         embeddings = demo_state_observations(spec, demos, times)
         goals = None  # the observation holds the goal where the task has one
@@ -270,7 +278,8 @@ def _run_new_cell(spec: CellSpec, path: Path) -> dict[str, Any]:
         goals = external_goal_embeddings(spec, demos) if task_spec.goal_image else None
         times["embed"] = time.perf_counter() - t0
     else:
-        demos = ensure_demos(suite, task, spec.protocol.demos, progress=spec.progress)
+        demos = ensure_demos(suite, task, spec.protocol.demos, progress=spec.progress,
+                             noise=spec.protocol.demo_noise)
         times["demos"] = time.perf_counter() - t0
         embeddings = demo_embeddings(spec, demos, cache, times)
         goals = demo_goal_embeddings(spec, demos, cache, times) if task_spec.goal_image else None
