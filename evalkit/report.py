@@ -14,7 +14,7 @@ Everything is computed from the records under ``<results_dir>/runs`` (never from
   R3M's convention for Franka Kitchen), ``pool`` (every camera x seed is one sample),
   ``best`` (the camera with the higher mean, named), ``separate`` (one row per camera).
   The choice is stated under every table.
-- **Paper layouts.** The tables of the paper (``results/paper/*.csv``, one file per table
+- **Paper layouts.** The tables of the paper (``evalkit/published/*.csv``, one file per table
   label) with our backbones beside the published methods and the difference to the method
   each backbone stands for (``map=<backbone>:<Method>``; by default a backbone whose name
   starts with a method's name, e.g. ``tobo_vit_s16`` -> ToBo). Suite-level rows
@@ -63,21 +63,22 @@ PAPER_ORDER = ("tab:franka", "tab:cortexbench", "tab:scale_franka", "tab:ablatio
                "tab:ablation_temp_diff", "tab:ablation_use_temp_diff", "tab:ablation_multi_frame")
 """The order in which the paper's tables are printed (others follow, alphabetically)."""
 def _paper_dir() -> Path | Traversable:
-    """The published numbers: ``results/paper/`` of a source checkout, else the installed copy.
+    """The published numbers: the ``evalkit.published`` package data (``evalkit/published/*.csv``).
 
-    The installed copy is read through :mod:`importlib.resources` as it is (a namespace
-    package's ``MultiplexedPath``, a zip member, ...), never through ``str()`` of it.
+    Read from the folder beside this module where there is one (a checkout or an installed
+    package), else through :mod:`importlib.resources` as it is (a zip member, ...), never
+    through ``str()`` of it.
     """
-    src = Path(__file__).resolve().parent.parent / "results" / "paper"
-    if src.is_dir():
-        return src
+    here = Path(__file__).resolve().parent / "published"
+    if here.is_dir():
+        return here
     from importlib.resources import files
 
     return files("evalkit.published")
 
 
 PAPER_DIR = _paper_dir()
-"""Published numbers (``results/paper/*.csv``, installed as ``evalkit.published``)."""
+"""Published numbers (``evalkit/published/*.csv``, the package ``evalkit.published``)."""
 
 REPORT_HELP = """usage: python -m evalkit report [key=value ...]
 
@@ -92,8 +93,7 @@ REPORT_HELP = """usage: python -m evalkit report [key=value ...]
   format=md,latex,csv     files to write (default all three)
   out=<dir>               where files go (default <results_dir>/report); out=none: stdout only
   plots=true|false        bar plots (PNG, needs matplotlib)
-  paper=<dir>             published numbers (default: results/paper of a source checkout, else the
-                          copy installed with evalkit)
+  paper=<dir>             published numbers (default: the copy installed with evalkit)
 """
 
 

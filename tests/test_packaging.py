@@ -6,8 +6,8 @@ with ``pip install --no-deps --no-build-isolation --no-index --target <tmp>``: o
 the copy, so no build files land in the repository. Subprocesses that have only ``<tmp>`` on
 their path then
 
-- find the paper's published numbers (installed as the namespace package
-  ``evalkit.published``) and print a paper table from a few records;
+- find the paper's published numbers (the package data ``evalkit.published``) and print a
+  paper table from a few records;
 - record the commit (and the dirty flag) that the build wrote into the package
   (``evalkit/_build_info.py``), although no git checkout is beside it.
 """
@@ -168,3 +168,14 @@ def test_editable_build_still_works_and_is_not_stamped(tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert (out / proc.stdout.strip().splitlines()[-1]).name.startswith("evalkit-")
     assert (src / "evalkit" / "_build_info.py").read_text() == (ROOT / "evalkit" / "_build_info.py").read_text()
+
+
+def test_no_package_data_lives_where_outputs_go():
+    """``rm -rf results`` (clearing outputs) must not break ``pip install -e .``."""
+    import tomllib
+
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    for package, folder in setuptools["package-dir"].items():
+        assert not folder.startswith("results"), (package, folder)
+        assert (ROOT / folder).is_dir(), (package, folder)
+    assert sorted(p.name for p in (ROOT / "evalkit" / "published").glob("*.csv"))  # the paper's numbers

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import zlib
 from pathlib import Path
 
 import pytest
@@ -57,7 +58,7 @@ def encoder(name: str) -> dict[str, torch.Tensor]:
     key = (spec.arch, size)
     if key not in _ENCODERS:
         _ENCODERS.clear()  # keep one architecture in memory at a time (ViT-L is 1.2 GB)
-        g = torch.Generator().manual_seed(hash(key) % (2**31))
+        g = torch.Generator().manual_seed(zlib.crc32(repr(key).encode()))
         with torch.device("meta"):
             net = spec.build(size)
         enc = {}
