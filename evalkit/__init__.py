@@ -1,7 +1,8 @@
 """evalkit: how good is a frozen visual backbone for robot control?
 
-The Python API mirrors the CLI: :func:`create_backbone`, :func:`list_backbones`,
-:func:`list_suites`, :func:`make_suite`, :func:`validate` (the CLI's range checks).
+The Python API mirrors the CLI: :func:`evaluate` (what ``evalkit run`` does, returning the
+records), :func:`create_backbone`, :func:`list_backbones`, :func:`list_suites`,
+:func:`make_suite`, :func:`validate` (the CLI's range checks).
 
 Importing ``evalkit`` imports neither torch nor a simulator: the names below are loaded on
 first use (module ``__getattr__``), so ``python -m evalkit --help`` and the CLI's usage
@@ -16,6 +17,7 @@ from typing import Any
 __version__ = "0.1.0"
 
 _LAZY = {
+    "evaluate": "evalkit.api",
     "list_suites": "evalkit.envs",
     "make_suite": "evalkit.envs",
     "Backbone": "evalkit.backbones",

@@ -25,6 +25,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Iterable
 
+from evalkit.api import (  # noqa: F401  (the cell-building helpers live in the library; re-exported for scripts)
+    BACKBONE_FIELDS, _check_writable, _paper_protocol, _progress, _suite_and_tasks, build_backbone, check_folders,
+    quiet_unused_notices, resolve_policy, validate_run)
 from evalkit.errors import EvalkitError, UnknownKeyError, UnknownNameError, UsageError
 
 log = logging.getLogger("evalkit")
@@ -130,8 +133,6 @@ example:
 }
 """``python -m evalkit <command> --help``; ``report`` and ``bench`` print their own."""
 
-BACKBONE_FIELDS = ("weights", "precision", "pool", "resize", "input_size", "crop", "interpolation", "batch_size",
-                   "which")  # which: the DINO training checkpoint entry (teacher | student)
 
 
 def _group_choices(group: str) -> list[str]:
@@ -352,32 +353,6 @@ def prevalidate(overrides: list[str], cmd: str | None = None) -> None:
         check_required(cmd, overrides)
 
 
-def quiet_unused_notices(suites: Iterable[str]) -> None:
-    """Keep simulator packages' import-time notices that concern other suites off the output.
-
-    A package may print a multi-line notice when imported, from its ``farama_notifications``
-    entry (a print, not a warning, so no warnings filter catches it): gymnasium-robotics' about
-    its Adroit v1 reward functions, printed for Franka Kitchen too. Each suite names the notices
-    that concern only it (:attr:`Suite.import_notices`); those of suites not in ``suites`` are
-    dropped.
-    """
-    from evalkit.envs import get_suite_class, list_suites
-
-    running = set(suites)
-    unused = {key for name in list_suites() if name not in running for key in get_suite_class(name).import_notices}
-    unused -= {key for name in running & set(list_suites()) for key in get_suite_class(name).import_notices}
-    if not unused:
-        return
-    try:
-        import farama_notifications
-    except ImportError:
-        return
-    notes = getattr(farama_notifications, "notifications", None)
-    if isinstance(notes, dict):
-        for key in unused:
-            notes.pop(key, None)
-
-
 def _register_configs() -> None:
     """Put every registered backbone (built-in or plug-in) and suite into Hydra's ConfigStore."""
     from hydra.core.config_store import ConfigStore
@@ -394,26 +369,17 @@ def _register_configs() -> None:
             cs.store(group="suite", name=name, node={"name": name, "protocols": {}})
 
 
-def _progress(cfg: Any) -> bool:
-    return sys.stderr.isatty() if cfg.get("progress") is None else bool(cfg.progress)
+def cmd_run(cfg: Any, protocol_overrides: list[str] | None = None) -> list[dict[str, Any]]:
+    """``evalkit run``: :func:`evalkit.api.run_config` on the config Hydra composed.
 
+    Args:
+        cfg: The composed config.
+        protocol_overrides: The user's ``protocol.<key>=`` overrides relative to the protocol
+            node (None: read them from Hydra's overrides).
+    """
+    from evalkit.api import run_config
 
-def _suite_and_tasks(cfg: Any) -> tuple[Any, list[str]]:
-    from evalkit.envs import make_suite
-
-    suite = make_suite(cfg.suite.name)
-    suite.check_available()
-    tasks = [suite.check_task(cfg.task)] if cfg.task else list(suite.tasks)
-    return suite, tasks
-
-
-def _paper_protocol(suite_cfg: Any, task: str | None = None) -> Any:
-    from omegaconf import OmegaConf
-
-    from evalkit.config import resolve_protocol
-
-    text = resources.files("evalkit.conf").joinpath("protocol/paper.yaml").read_text()
-    return resolve_protocol(OmegaConf.create(text), suite_cfg, task=task)
+    return run_config(cfg, _protocol_overrides() if protocol_overrides is None else list(protocol_overrides))
 
 
 def _protocol_overrides() -> list[str]:
@@ -428,161 +394,6 @@ def _protocol_overrides() -> list[str]:
         if key.startswith("protocol.") and "=" in key:
             out.append(key[len("protocol."):])
     return out
-
-
-def _check_writable(path: str | os.PathLike, what: str, allow_read_only: bool = False) -> bool:
-    """``evalkit.paths.check_writable``: the folder exists (created if missing) and can be written."""
-    from evalkit.paths import check_writable
-
-    return check_writable(path, what, allow_read_only=allow_read_only)
-
-
-def check_folders(results_dir: str | os.PathLike | None) -> None:
-    """Before any work: ``results_dir`` must be a writable folder; ``EVALKIT_HOME`` a folder,
-    writable or read-only (a frozen, fully populated shared cache is read; a note says so).
-
-    Raises:
-        NotWritableError: one line naming the folder (a file, read-only, cannot be created).
-    """
-    from evalkit.paths import evalkit_home
-
-    if results_dir is not None:
-        _check_writable(results_dir, "results_dir")
-    home = evalkit_home()
-    if not _check_writable(home, "EVALKIT_HOME", allow_read_only=True):
-        print(f"evalkit: note: EVALKIT_HOME {home} is read-only: cached entries are read, nothing new can be "
-              f"cached (a run that needs a missing entry fails naming it)", file=sys.stderr, flush=True)
-
-
-def validate_run(cfg: Any, explicit: list[str] | None = None, task: str | None = None) -> Any:
-    """Range-check the composed config and the protocol it resolves to, for the suite and for every
-    task that will run (``task``, else ``cfg.task``, else all of the suite's); return the suite's
-    resolved protocol.
-
-    Raises:
-        ValueRangeError: naming the key and its valid range.
-    """
-    from evalkit.config import resolve_protocol, validate
-    from evalkit.envs import get_suite_class
-
-    validate(cfg)
-    tasks = [task] if task else [cfg.task] if cfg.get("task") else list(get_suite_class(cfg.suite.name).tasks)
-    for t in tasks:  # a suite's config may set task-specific values (protocols.<name>.tasks.<task>)
-        validate(protocol=resolve_protocol(cfg.protocol, cfg.suite, explicit, task=t))
-    protocol = resolve_protocol(cfg.protocol, cfg.suite, explicit)
-    validate(protocol=protocol)
-    return protocol
-
-
-def cmd_run(cfg: Any, protocol_overrides: list[str] | None = None) -> list[dict[str, Any]]:
-    """``evalkit run``: one record per task and camera (without ``camera=``: the suite's protocol cameras).
-
-    Args:
-        cfg: The composed config.
-        protocol_overrides: The user's ``protocol.<key>=`` overrides relative to the protocol
-            node (None: read them from Hydra's overrides; a composed config made with Hydra's
-            compose API passes them here).
-    """
-    from omegaconf import OmegaConf
-
-    from evalkit.config import render_settings, resolve_protocol
-    from evalkit.envs import get_suite_class
-    from evalkit.render import check_gl, configure_gl
-
-    from evalkit.paths import evalkit_home
-    from evalkit.sweep import apply_launcher_settings, clean_stale_tmp, seed_skipped
-
-    explicit = _protocol_overrides() if protocol_overrides is None else list(protocol_overrides)
-    quiet_unused_notices([cfg.suite.name])
-    protocol = validate_run(cfg, explicit)  # before anything is written, rendered or trained
-    skipped = seed_skipped(cfg, explicit)
-    if skipped:
-        print(f"skipped: {skipped}", flush=True)
-        return []
-    check_folders(cfg.results_dir)
-    apply_launcher_settings(cfg)
-    clean_stale_tmp([Path(cfg.results_dir) / "runs", evalkit_home()])  # files of a killed earlier run
-    configure_gl(cfg.render.backend)
-    render = render_settings(cfg.render, protocol)
-    if get_suite_class(cfg.suite.name).uses_gl:
-        check_gl(render)  # before any simulator import: MuJoCo binds its GL backend on import
-    suite, tasks = _suite_and_tasks(cfg)
-    cameras = [suite.check_camera(cfg.camera)] if cfg.camera else list(suite.run_cameras())
-    backbone = build_backbone(cfg, protocol)
-    if backbone.inputs == "state":  # the state oracle renders nothing: one cell per task, camera "none"
-        if cfg.camera:
-            raise EvalkitError("backbone=state renders nothing: drop camera=")
-        cameras = ["none"]
-    policy_name, policy = resolve_policy(cfg)
-
-    from evalkit.runner import CellSpec, run_cell
-
-    resolved = OmegaConf.to_container(cfg, resolve=True)
-    resolved.pop("hydra", None)
-    records = []
-    failed: list[str] = []
-    cells = [(camera, task) for camera in cameras for task in tasks]
-    for camera, task in cells:
-        # a suite's config may set task-specific values (protocols.<name>.tasks.<task>)
-        task_protocol = resolve_protocol(cfg.protocol, cfg.suite, explicit, task=task)
-        spec = CellSpec(suite=suite, task=task, camera=camera, backbone=backbone, protocol=task_protocol,
-                        reference_protocol=_paper_protocol(cfg.suite, task), policy=policy, policy_name=policy_name, render=render,
-                        seed=int(cfg.seed), results_dir=Path(cfg.results_dir), device=cfg.device,
-                        num_envs=cfg.num_envs, cache_frames=bool(cfg.cache_frames), force=bool(cfg.force),
-                        progress=_progress(cfg), resolved_config={**resolved, "task": task, "camera": camera},
-                        loggers=dict(cfg.get("loggers") or {}), video=dict(cfg.get("video") or {}),
-                        demos_path=Path(cfg.demos_path).expanduser() if cfg.get("demos_path") else None)
-        try:
-            rec = run_cell(spec)
-        except EvalkitError as exc:
-            if len(cells) == 1:
-                raise
-            failed.append(f"{task} [{camera}]")  # the other cells still run; the command fails at the end
-            print(f"{suite.name}/{task} [{camera}]: {exc}", file=sys.stderr, flush=True)
-            continue
-        m = rec["primary_metric"]
-        how = "reused" if rec.get("_reused") else "new"
-        print(f"{suite.name}/{task} [{camera}] {backbone.name} seed {cfg.seed} {task_protocol.name}: "
-              f"highest {m} {rec['highest'][m]:.3f}, final {rec['final'][m]:.3f} ({how} record)", flush=True)
-        records.append(rec)
-    if failed:
-        raise EvalkitError(f"{len(failed)} of {len(cells)} cells failed (no record): {', '.join(failed)}")
-    return records
-
-
-def resolve_policy(cfg: Any) -> tuple[str, Any]:
-    """The policy group's choice; ``auto`` takes the policy the suite config names."""
-    from omegaconf import OmegaConf
-
-    from evalkit.config import policy_config
-
-    node = cfg.policy
-    if node.name == "auto":
-        name = cfg.suite.get("policy") or "cortexbench"
-        if name not in choices("policy"):
-            raise UnknownNameError("policy", name, choices("policy"))
-        text = resources.files("evalkit.conf").joinpath(f"policy/{name}.yaml").read_text()
-        node = OmegaConf.create(text)
-    return str(node.name), policy_config(node)
-
-
-def build_backbone(cfg: Any, protocol: Any) -> Any:
-    """The configured backbone, with the protocol's precision and crop unless overridden."""
-    from evalkit.backbones import backbone_entry, create_backbone
-
-    bcfg = cfg.backbone
-    backbone_entry(bcfg.name)
-    opts = {f: bcfg.get(f) for f in BACKBONE_FIELDS if f != "weights" and bcfg.get(f) is not None}
-    opts.setdefault("precision", protocol.precision)  # auto: probed on cfg.device (evalkit.backbones.precision)
-    model = create_backbone(bcfg.name, weights=bcfg.get("weights"), device=cfg.device, **opts)
-    if model.precision_choice:
-        log.info("backbone precision auto -> %s: %s", model.precision, model.precision_choice["probe"]["reason"])
-    if "resize" not in opts:
-        size = model.preprocessing.input_size
-        model.with_preprocessing(resize=round(size / protocol.crop_pct))
-    if protocol.interpolation and "interpolation" not in opts:  # the original pipeline's resize (TriFinger)
-        model.with_preprocessing(interpolation=protocol.interpolation)
-    return model
 
 
 def cmd_demos(cfg: Any) -> None:

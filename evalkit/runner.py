@@ -23,7 +23,7 @@ from evalkit.demos import DemoSet, ensure_demos, episode_frames
 from evalkit.entries import require_finite
 from evalkit.envs.base import Suite
 from evalkit.errors import EvalkitError
-from evalkit.evaluate import Evaluator
+from evalkit.rollout import Evaluator
 from evalkit.policies.bc import BCPolicy, BCPolicyConfig
 from evalkit.records import git_sha, package_versions, record_path, summarise, write_record
 from evalkit.render import RenderSettings, gl_backend
