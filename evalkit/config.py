@@ -193,6 +193,10 @@ class ProtocolConfig:
             (``<expert>+noise<sigma>``).
         train: Optimisation.
         eval: Rollouts.
+        seeds: The run seeds the protocol asks for (``seeds=protocol`` sweeps them; the report
+            marks a cell with fewer). Which seeds exist is not a setting of one run: it is kept
+            in the record's ``protocol`` section but not in :meth:`as_dict` (cell, settings hash,
+            benchmark id).
     """
 
     name: str = "paper"
@@ -205,14 +209,16 @@ class ProtocolConfig:
     demo_noise: float = 0.0
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    seeds: list[int] | None = None
 
     def as_dict(self) -> dict[str, Any]:
-        """Plain data for records.
+        """The settings a run's numbers depend on, as plain data (records, cells, ids).
 
         ``demo_noise`` appears only when it is set: a protocol without it has the record cell,
-        settings hash and benchmark id it had before the setting existed.
+        settings hash and benchmark id it had before the setting existed. ``seeds`` never does.
         """
         out = asdict(self)
+        out.pop("seeds")
         if not self.demo_noise:
             out.pop("demo_noise")
         return out
@@ -253,8 +259,13 @@ def resolve_protocol(protocol: DictConfig | dict, suite_cfg: DictConfig | dict |
     per_task = per_suite.pop("tasks", None) or {}
     merged = OmegaConf.merge(proto, per_suite, per_task.get(task, {}) if task else {},
                              OmegaConf.from_dotlist(list(explicit or [])))
-    merged.pop("seeds", None)  # which seeds to sweep is not part of a run (evalkit.sweep.protocol_seeds)
-    return _typed(ProtocolConfig, merged, "protocol")
+    seeds = merged.pop("seeds", None)  # checked as evalkit.sweep.protocol_seeds checks it
+    resolved = _typed(ProtocolConfig, merged, "protocol")
+    if seeds is not None:
+        from evalkit.sweep import _as_seeds
+
+        resolved.seeds = _as_seeds(seeds, f"protocol {resolved.name} seeds")
+    return resolved
 
 
 def policy_config(node: DictConfig | dict) -> BCPolicyConfig:

@@ -226,11 +226,16 @@ def _installed_seeds(protocol: str, suite: str) -> list[int] | None:
 
 
 def required_seeds(record: dict[str, Any]) -> int | None:
-    """How many seeds the record's protocol asks for (its config, else the installed configs)."""
+    """How many seeds the record's protocol asks for: the seed list the record carries
+    (``protocol.seeds``), else its resolved config's, else (records older than both) the
+    installed configs'. Editing a config never changes how a record that carries it is reported."""
     from omegaconf import OmegaConf
 
     from evalkit.sweep import protocol_seeds
 
+    carried = (record.get("protocol") or {}).get("seeds")
+    if isinstance(carried, list) and carried:
+        return len(carried)
     cfg = record.get("config") or {}
     cell = record["cell"]
     try:

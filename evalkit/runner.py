@@ -357,7 +357,7 @@ def _run_new_cell(spec: CellSpec, path: Path) -> dict[str, Any]:
             "precision": spec.backbone.precision, "precision_choice": spec.backbone.precision_choice,
             "pool": getattr(spec.backbone, "pool", None),
         },
-        "protocol": {**spec.protocol.as_dict(),
+        "protocol": {**spec.protocol.as_dict(), "seeds": spec.protocol.seeds,  # the seeds the protocol asks for
                      "differences_from_paper": (protocol_differences(spec.protocol, spec.reference_protocol)
                                                 if spec.reference_protocol else {})},
         "policy": {"name": spec.policy_name, **spec.policy.__dict__, "input_dim": policy.input_dim},

@@ -198,3 +198,27 @@ def test_report_from_tiny_real_runs(tmp_path, tmp_path_factory, gl_backend):
     assert "protocol=quick(" in text  # the benchmark id is stated
     assert (res / "report" / "paper_cortexbench_quick_p0.png").exists()
     assert (res / "report" / "paper_cortexbench_quick_p0.tex").exists()
+
+
+def test_required_seeds_come_from_the_record_not_todays_configs():
+    from evalkit.report import required_seeds
+
+    cell = {"suite": "metaworld", "task": "assembly", "camera": "top_cap2", "backbone": "mae", "protocol": "paper",
+            "seed": 0}
+    carried = {"cell": cell, "protocol": {"name": "paper", "seeds": [7, 8]}, "config": {}}
+    assert required_seeds(carried) == 2  # the record's own list, whatever the installed paper.yaml says
+    old = {"cell": cell, "config": {}}  # a record from before records carried their seeds
+    assert required_seeds(old) == 5  # the installed paper protocol's five
+
+
+def test_records_carry_the_protocols_seed_list():
+    from omegaconf import OmegaConf
+
+    from evalkit.cli import compose_config
+    from evalkit.config import resolve_protocol
+
+    cfg = compose_config(["backbone=tiny_test", "suite=franka_kitchen", "protocol=paper"])
+    proto = resolve_protocol(cfg.protocol, cfg.suite)
+    assert proto.seeds == [0, 1000, 2000, 3000] and "seeds" not in proto.as_dict()  # not part of the cell's identity
+    assert resolve_protocol(cfg.protocol, cfg.suite, ["seeds=[1,2]"]).seeds == [1, 2]
+    assert resolve_protocol(OmegaConf.create({"name": "x"}), None).seeds is None
