@@ -248,7 +248,7 @@ class AdroitTaskEnv(TaskEnv):
             m.body_pos[self.obj_bid] = params[:3]
             m.site_pos[self.target_sid] = params[3:6]
 
-    def reset(self, seed: int) -> None:
+    def _reset(self, seed: int) -> None:
         """Start an episode whose target (and ball placement) depend only on ``seed``."""
         rng = np.random.default_rng(int(seed))
         params = self._draw_params(rng)
@@ -266,7 +266,7 @@ class AdroitTaskEnv(TaskEnv):
         if self.task == "pen":
             self.pen_length = float(np.linalg.norm(d.site_xpos[self.obj_t_sid] - d.site_xpos[self.obj_b_sid]))
             self.tar_length = float(np.linalg.norm(d.site_xpos[self.tar_t_sid] - d.site_xpos[self.tar_b_sid]))
-        self._seed = -1 if self._seed is None else self._seed
+        self._started = True  # reset(seed), an init_state_dict or a stored state: an episode is on
 
     def set_init_state_dict(self, state: dict[str, Any]) -> None:
         """Start from an mj_envs ``init_state_dict`` (CortexBench's demo pickles carry one per path).
@@ -302,14 +302,8 @@ class AdroitTaskEnv(TaskEnv):
             out["target_pos"] = p[3:6].copy()
         return out
 
-    def step(self, action: np.ndarray) -> StepResult:
-        """Apply one action (clipped to ``[-1, 1]``) for ``dt`` seconds."""
-        if self._seed is None:
-            raise EvalkitError("adroit env: call reset(seed) before step()")
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (self.spec.action_dim,):
-            raise EvalkitError(f"adroit {self.task} action must have {self.spec.action_dim} entries, got {a.shape[0]}")
-        a = np.clip(a, -1.0, 1.0)
+    def _step(self, a: np.ndarray) -> StepResult:
+        """Apply one action (in ``[-1, 1]``) for ``dt`` seconds."""
         self.data.ctrl[:] = self.act_mid + a * self.act_rng
         self._mujoco.mj_step(self.model, self.data, nstep=FRAME_SKIP)
         # mj_step leaves body poses one substep behind qpos; a forward pass makes the live
@@ -401,8 +395,7 @@ class AdroitTaskEnv(TaskEnv):
             )
         self._set_model_params(state[self._physics_size:])
         write_state(self.model, self.data, state[:self._physics_size], f"adroit {self.task}")
-        if self._seed is None:
-            self._seed = -1
+        self._started = True
 
     # --- rendering -----------------------------------------------------------------------
     def render(self, camera: str) -> np.ndarray:

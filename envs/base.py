@@ -71,17 +71,40 @@ class StepResult:
 
 
 class TaskEnv(abc.ABC):
-    """One instance of one task, stepped by evalkit; deterministic for a reset seed."""
+    """One instance of one task, stepped by evalkit; deterministic for a reset seed.
+
+    A suite implements :meth:`_reset` and :meth:`_step`; :meth:`reset` and :meth:`step` are the
+    template every suite shares (as Gymnasium's wrappers enforce the order of calls): ``step``
+    refuses to run before an episode has started, checks the action's size, and clips it to
+    the task's bounds before the suite's ``_step`` sees it.
+    """
 
     spec: TaskSpec
+    _started: bool = False
+    """An episode has started (:meth:`reset`, or a suite's own way to start one from a state)."""
 
-    @abc.abstractmethod
     def reset(self, seed: int) -> None:
         """Start an episode; the same seed gives the same start state."""
+        self._reset(int(seed))
+        self._started = True
+
+    def step(self, action: np.ndarray) -> StepResult:
+        """Apply one action (``[action_dim]``), clipped to ``[action_low, action_high]``."""
+        if not self._started:
+            raise EvalkitError(f"{self.spec.suite} {self.spec.name}: call reset(seed) before step()")
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape != (self.spec.action_dim,):
+            raise EvalkitError(f"{self.spec.suite} {self.spec.name} action must have {self.spec.action_dim} "
+                               f"entries, got {a.shape[0]}")
+        return self._step(np.clip(a, self.spec.action_low, self.spec.action_high))
 
     @abc.abstractmethod
-    def step(self, action: np.ndarray) -> StepResult:
-        """Apply one action (``[action_dim]`` float array)."""
+    def _reset(self, seed: int) -> None:
+        """Start the episode of ``seed`` (the suite's part of :meth:`reset`)."""
+
+    @abc.abstractmethod
+    def _step(self, action: np.ndarray) -> StepResult:
+        """Apply one checked, clipped ``float64 [action_dim]`` action (the suite's part of :meth:`step`)."""
 
     @abc.abstractmethod
     def proprio(self) -> np.ndarray:

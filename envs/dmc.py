@@ -142,21 +142,15 @@ class DMCTaskEnv(TaskEnv):
         return self._env
 
     # --- episode -------------------------------------------------------------------------
-    def reset(self, seed: int) -> None:
+    def _reset(self, seed: int) -> None:
         """Start an episode whose start state depends only on ``seed``."""
         self._env.task._random = np.random.RandomState(int(seed) % (2**32))
         self._env.reset()
         forward_keeping_warmstart(self.model, self.data)
         self._seed = int(seed)
 
-    def step(self, action: np.ndarray) -> StepResult:
-        """Apply one action (clipped to ``[-1, 1]``) for one control step."""
-        if self._seed is None:
-            raise EvalkitError("dmc env: call reset(seed) before step()")
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (self.spec.action_dim,):
-            raise EvalkitError(f"dmc {self.task} action must have {self.spec.action_dim} entries, got {a.shape[0]}")
-        a = np.clip(a, self.spec.action_low, self.spec.action_high)
+    def _step(self, a: np.ndarray) -> StepResult:
+        """Apply one action (in ``[-1, 1]``) for one control step."""
         reward = 0.0
         for _ in range(ACTION_REPEAT):
             ts = self._env.step(a)

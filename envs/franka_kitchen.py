@@ -282,7 +282,7 @@ class FrankaKitchenTaskEnv(TaskEnv):
         qpos[:9] += ROBOT_NOISE * (rng.uniform(size=9) - 0.5) * span
         return qpos
 
-    def reset(self, seed: int) -> None:
+    def _reset(self, seed: int) -> None:
         """Start an episode whose robot pose and desk shift depend only on ``seed``."""
         mj, m, d = self._mujoco, self.model, self.data
         rng = np.random.default_rng(int(seed))
@@ -306,14 +306,8 @@ class FrankaKitchenTaskEnv(TaskEnv):
         log.debug("franka_kitchen %s reset(seed=%d): desk shift %s after %d redraws", self.task, seed,
                   shift, attempt)
 
-    def step(self, action: np.ndarray) -> StepResult:
-        """Apply one joint-velocity action (clipped to ``[-1, 1]``) for ``dt`` seconds."""
-        if self._seed is None:
-            raise EvalkitError("franka_kitchen env: call reset(seed) before step()")
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (self.spec.action_dim,):
-            raise EvalkitError(f"franka_kitchen action must have {self.spec.action_dim} entries, got {a.shape[0]}")
-        a = np.clip(a, self.spec.action_low, self.spec.action_high)
+    def _step(self, a: np.ndarray) -> StepResult:
+        """Apply one joint-velocity action (in ``[-1, 1]``) for ``dt`` seconds."""
         vel = np.clip(ACTION_SCALE * a, self._vel_bound[:, 0], self._vel_bound[:, 1])
         target = self.data.qpos[:9] + vel * self._dt
         self.data.ctrl[:] = np.clip(target, self._pos_bound[:, 0], self._pos_bound[:, 1])

@@ -141,7 +141,7 @@ class MetaWorldTaskEnv(TaskEnv):
                 raise EvalkitError(f"metaworld assembly: no valid placement for seed {seed}")
         return vec
 
-    def reset(self, seed: int) -> None:
+    def _reset(self, seed: int) -> None:
         """Start an episode whose object and goal placement depend only on ``seed``."""
         env = self._env
         env._last_rand_vec = self._rand_vec(int(seed))
@@ -155,16 +155,9 @@ class MetaWorldTaskEnv(TaskEnv):
         self._seed = int(seed)
         log.debug("metaworld %s reset(seed=%d): rand_vec=%s", self.task, seed, env._last_rand_vec)
 
-    def step(self, action: np.ndarray) -> StepResult:
-        """Apply one action (clipped to ``[-1, 1]``)."""
-        if self._obs is None:
-            raise EvalkitError("metaworld env: call reset(seed) before step()")
-        a = np.asarray(action, dtype=np.float32).reshape(-1)
-        if a.shape != (self.spec.action_dim,):
-            raise EvalkitError(
-                f"metaworld action must have {self.spec.action_dim} entries, got {a.shape[0]}"
-            )
-        a = np.clip(a, self.spec.action_low, self.spec.action_high)
+    def _step(self, action: np.ndarray) -> StepResult:
+        """Apply one action (in ``[-1, 1]``; MetaWorld steps in float32)."""
+        a = action.astype(np.float32)
         obs, reward, _terminated, _truncated, info = self._env.step(a)
         self._obs = np.asarray(obs, dtype=np.float64)
         extra = {k: float(info[k]) for k in _INFO_KEYS if k in info}

@@ -258,7 +258,7 @@ class TriFingerTaskEnv(TaskEnv):
         self._plan = self.tip_start.copy()
         self._t = 0
 
-    def reset(self, seed: int) -> None:
+    def _reset(self, seed: int) -> None:
         """Start an episode whose cube start (and move_cube goal) depends only on ``seed``.
 
         For move_cube the scripted expert is run once from the start state: its final cube
@@ -299,10 +299,8 @@ class TriFingerTaskEnv(TaskEnv):
         self._plan = self._plan + delta
         self._t += 1
 
-    def step(self, action: np.ndarray) -> StepResult:
+    def _step(self, action: np.ndarray) -> StepResult:
         """Apply one fingertip-delta action (cm) for 0.4 s; the step's score is CortexBench's scaled success."""
-        if self._seed is None:
-            raise EvalkitError("trifinger env: call reset(seed) before step()")
         self._advance(action)
         return self._result()
 
