@@ -537,27 +537,16 @@ class AdroitSuite(Suite):
 
         return make_adroit_expert(task)
 
-    def episode_metrics(self, steps: Sequence[StepResult], task: str | None = None) -> dict[str, float]:
+    def episode_metrics(self, steps: Sequence[StepResult], task: str) -> dict[str, float]:
         """``success``: ``goal_achieved`` on more than 20 (pen) / 25 (relocate) steps; ``goal_steps``: how many.
 
         The threshold is the task's (mj_envs ``evaluate_success`` counts over the path, which
-        ends early when the pen drops); without ``task`` it is chosen by the episode length
-        (100 steps: pen, 200: relocate).
+        ends early when the pen drops).
         """
         if not steps:
             raise EvalkitError("adroit: cannot score an episode with no steps")
         n = sum(bool(s.success) for s in steps)
-        threshold = TASKS[self.check_task(task)].success_steps if task else self.success_steps(len(steps))
-        return {"success": float(n > threshold), "goal_steps": float(n)}
-
-    @staticmethod
-    def success_steps(episode_length: int) -> int:
-        """The ``goal_achieved`` count an episode of this length must exceed."""
-        for t in TASKS.values():
-            if t.horizon == episode_length:
-                return t.success_steps
-        raise EvalkitError(f"adroit: no task has {episode_length}-step episodes "
-                           f"({', '.join(f'{t.name} {t.horizon}' for t in TASKS.values())})")
+        return {"success": float(n > TASKS[self.check_task(task)].success_steps), "goal_steps": float(n)}
 
     def describe(self) -> dict[str, Any]:
         """Tasks, cameras, metrics and each task's proprioception and success rule."""

@@ -269,7 +269,7 @@ class Suite(abc.ABC):
         """The expert that makes demonstrations for ``task``."""
 
     @abc.abstractmethod
-    def episode_metrics(self, steps: Sequence[StepResult], task: str | None = None) -> dict[str, float]:
+    def episode_metrics(self, steps: Sequence[StepResult], task: str) -> dict[str, float]:
         """Score one finished episode of ``task`` (it may have ended before the horizon on
         ``done``); keys are :attr:`metrics`."""
 

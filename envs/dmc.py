@@ -233,7 +233,7 @@ class DMCSuite(Suite):
 
         return DMCPlannerExpert(task)
 
-    def episode_metrics(self, steps: Sequence[StepResult], task: str | None = None) -> dict[str, float]:
+    def episode_metrics(self, steps: Sequence[StepResult], task: str) -> dict[str, float]:
         """``score``: return / 10 (normalised by 1000, in %, CortexBench); ``return``: the sum of rewards."""
         if not steps:
             raise EvalkitError("dmc: cannot score an episode with no steps")

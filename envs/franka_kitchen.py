@@ -420,7 +420,7 @@ class FrankaKitchenSuite(Suite):
                     "others; 71-76% over all resets, so its kept demos lean towards resets in reach")
         return None
 
-    def episode_metrics(self, steps: Sequence[StepResult], task: str | None = None) -> dict[str, float]:
+    def episode_metrics(self, steps: Sequence[StepResult], task: str) -> dict[str, float]:
         """``success``: solved on more than 5 steps (the original); ``solved_steps``: how many."""
         if not steps:
             raise EvalkitError("franka_kitchen: cannot score an episode with no steps")

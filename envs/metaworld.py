@@ -281,7 +281,7 @@ class MetaWorldSuite(Suite):
 
         return MetaWorldScriptedExpert(task)
 
-    def episode_metrics(self, steps: Sequence[StepResult], task: str | None = None) -> dict[str, float]:
+    def episode_metrics(self, steps: Sequence[StepResult], task: str) -> dict[str, float]:
         """``success``: flag at the last step (CortexBench); ``success_any``: at any step."""
         if not steps:
             raise EvalkitError("metaworld: cannot score an episode with no steps")

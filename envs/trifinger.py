@@ -462,7 +462,7 @@ class TriFingerSuite(Suite):
 
         return TriFingerScriptedExpert(task)
 
-    def episode_metrics(self, steps: Sequence[StepResult], task: str | None = None) -> dict[str, float]:
+    def episode_metrics(self, steps: Sequence[StepResult], task: str) -> dict[str, float]:
         """``scaled_success`` and ``distance_cm`` at the last step (move_cube adds ``target_*``: against the
         sampled target instead of the expert-defined goal)."""
         if not steps:

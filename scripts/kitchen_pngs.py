@@ -63,7 +63,7 @@ def expert_episode_frames(task: str, camera: str, size: int = 256, backend: str 
             expert.reset(env)
             start = env.render(camera)
             steps = [env.step(expert.act(env)) for _ in range(suite.task_spec(task).horizon)]
-            if suite.episode_metrics(steps)["success"] > 0:
+            if suite.episode_metrics(steps, task=task)["success"] > 0:
                 return start, env.render(camera), seed
         raise RuntimeError(f"the {task} expert did not succeed in {max_tries} episodes")
     finally:

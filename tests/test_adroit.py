@@ -68,14 +68,14 @@ def test_names_and_spec() -> None:
 ])
 def test_episode_metrics_rule(horizon: int, n_goal: int, success: float) -> None:
     steps = [StepResult(0.0, i < n_goal) for i in range(horizon)]
-    m = SUITE.episode_metrics(steps)
+    m = SUITE.episode_metrics(steps, task={100: "pen", 200: "relocate"}[horizon])
     assert m == {"success": success, "goal_steps": float(n_goal)}
     assert SUITE.keep_demo(m) == (success > 0)
 
 
-def test_episode_metrics_unknown_length() -> None:
-    with pytest.raises(EvalkitError, match="no task has 50-step"):
-        SUITE.episode_metrics([StepResult(0.0, True)] * 50)
+def test_episode_metrics_need_a_known_task() -> None:
+    with pytest.raises(EvalkitError, match="door"):
+        SUITE.episode_metrics([StepResult(0.0, True)] * 50, task="door")
 
 
 # --- simulator tests -----------------------------------------------------------------------
@@ -298,7 +298,7 @@ def test_relocate_expert_succeeds() -> None:
     for i in range(2):
         env.reset(DEMO_SEED_BASE + i)
         expert.reset(env)
-        wins += SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(200)])["success"]
+        wins += SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(200)], task="relocate")["success"]
     assert wins == 2
 
 
@@ -439,7 +439,7 @@ def test_relocate_expert_success_rate() -> None:
     for i in range(20):
         env.reset(DEMO_SEED_BASE + i)
         expert.reset(env)
-        wins += SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(200)])["success"]
+        wins += SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(200)], task="relocate")["success"]
     assert wins / 20 >= 0.8, f"relocate expert success {wins}/20"
 
 
@@ -455,6 +455,6 @@ def test_pen_expert_one_episode() -> None:
     env.reset(DEMO_SEED_BASE + 0)
     expert.reset(env)
     steps = [env.step(expert.act(env)) for _ in range(100)]
-    m = SUITE.episode_metrics(steps)
+    m = SUITE.episode_metrics(steps, task="pen")
     assert m["success"] == 1.0, f"pen expert: {m['goal_steps']:.0f} goal steps on demo seed 0"
     expert.close()

@@ -51,15 +51,15 @@ def test_names_and_spec() -> None:
 
 
 def test_score_is_return_over_ten() -> None:
-    m = SUITE.episode_metrics([StepResult(0.5, False)] * 1000)
+    m = SUITE.episode_metrics([StepResult(0.5, False)] * 1000, task="walker_stand")
     assert m == {"score": pytest.approx(50.0), "return": pytest.approx(500.0)}
     rewards = np.linspace(0.0, 1.0, 1000)
-    m = SUITE.episode_metrics([StepResult(float(r), False) for r in rewards])
+    m = SUITE.episode_metrics([StepResult(float(r), False) for r in rewards], task="walker_stand")
     assert m["return"] == pytest.approx(rewards.sum()) and m["score"] == pytest.approx(rewards.sum() / 10)
-    assert SUITE.episode_metrics([StepResult(1.0, False)] * 1000)["score"] == pytest.approx(100.0)
+    assert SUITE.episode_metrics([StepResult(1.0, False)] * 1000, task="walker_stand")["score"] == pytest.approx(100.0)
     assert SUITE.keep_demo({"score": 0.0, "return": 0.0})  # every expert episode is kept
     with pytest.raises(EvalkitError):
-        SUITE.episode_metrics([])
+        SUITE.episode_metrics([], task="walker_stand")
 
 
 def test_planner_matrices() -> None:
@@ -362,6 +362,6 @@ def test_expert_return_bar(task: str) -> None:
     expert = SUITE.make_expert(task)
     env.reset(DEMO_SEED_BASE)
     expert.reset(env)
-    ret = SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(1000)])["return"]
+    ret = SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(1000)], task=task)["return"]
     expert.close()
     assert ret >= 0.8 * BARS[task], f"{task}: expert return {ret:.1f} < 80% of {BARS[task]}"

@@ -56,7 +56,7 @@ def test_names_and_spec() -> None:
 @pytest.mark.parametrize("n_solved, success", [(0, 0.0), (5, 0.0), (6, 1.0), (50, 1.0)])
 def test_episode_metrics_more_than_five(n_solved: int, success: float) -> None:
     steps = [StepResult(0.0, i < n_solved) for i in range(50)]
-    m = SUITE.episode_metrics(steps)
+    m = SUITE.episode_metrics(steps, task="light_on")
     assert m == {"success": success, "solved_steps": float(n_solved)}
     assert SUITE.keep_demo(m) == (success > 0)
 
@@ -171,7 +171,7 @@ def test_success_rule_on_hand_set_states(make_env) -> None:
             if t < n_solved:
                 _set_goal_joint(env, -1.25)
             steps.append(StepResult(0.0, env.is_solved()))
-        return SUITE.episode_metrics(steps)
+        return SUITE.episode_metrics(steps, task=env.task)
 
     assert episode(5)["success"] == 0.0
     assert episode(6)["success"] == 1.0
@@ -423,7 +423,7 @@ def test_ldoor_grasp_script_pushes_the_door_open_from_inside() -> None:
         steps.append(env.step(expert.act(env)))
         if angle_when_open is None and expert._phase == let_go:
             angle_when_open = float(env.data.qpos[qadr])
-    assert SUITE.episode_metrics(steps)["success"] == 1.0
+    assert SUITE.episode_metrics(steps, task=env.task)["success"] == 1.0
     assert angle_when_open is not None and release - 0.25 < angle_when_open < release + 0.1
     assert float(env.data.qpos[qadr]) < -1.0145  # within 0.15 x range of the goal -1.25
 
@@ -463,7 +463,7 @@ def test_hook_script_pushes_the_handle_bar_from_behind(task: str, seed: int) -> 
         if behind_when_moving is None and env.data.qpos[qadr] < -0.02:
             behind_when_moving = tip_in_front()
     assert behind_when_moving is not None and 0.03 < behind_when_moving < bar_y
-    assert SUITE.episode_metrics(steps)["success"] == 1.0
+    assert SUITE.episode_metrics(steps, task=env.task)["success"] == 1.0
     if "release" in expert.hook:
         inside = tip_in_front()
         assert expert._phase == len(expert._phases) - 1 and inside < 0.0  # pushing from behind the door
@@ -481,7 +481,7 @@ def test_planning_expert_repeats_the_variant_it_simulated() -> None:
     env.reset(6039)
     script = KitchenScriptedExpert("knob1_on")
     script.reset(env)
-    default = SUITE.episode_metrics([env.step(script.act(env)) for _ in range(50)])
+    default = SUITE.episode_metrics([env.step(script.act(env)) for _ in range(50)], task=env.task)
     assert default["success"] == 0.0
 
     env.reset(6039)
@@ -491,7 +491,7 @@ def test_planning_expert_repeats_the_variant_it_simulated() -> None:
     expert.reset(env)
     np.testing.assert_array_equal(env.get_state(), start)  # planning leaves the start state as it was
     assert expert.chosen == 4 and expert.planned_solved_steps > 5
-    metrics = SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(50)])
+    metrics = SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(50)], task=env.task)
     assert metrics["success"] == 1.0 and metrics["solved_steps"] == expert.planned_solved_steps
 
 
@@ -521,7 +521,7 @@ def test_planning_expert_refines_the_closest_variant() -> None:
     plan = dict(expert.plan)
     expert.reset(env)
     assert expert.plan == plan
-    metrics = SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(50)])
+    metrics = SUITE.episode_metrics([env.step(expert.act(env)) for _ in range(50)], task=env.task)
     assert metrics["success"] == 1.0 and metrics["solved_steps"] == expert.planned_solved_steps
 
     env.reset(7016)

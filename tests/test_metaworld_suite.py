@@ -87,7 +87,7 @@ def test_names_and_spec() -> None:
 )
 def test_episode_metrics_last_vs_any(flags: list[bool], success: float, success_any: float) -> None:
     steps = [StepResult(reward=0.0, success=f) for f in flags]
-    metrics = SUITE.episode_metrics(steps)
+    metrics = SUITE.episode_metrics(steps, task="button-press-topdown")
     assert metrics == {"success": success, "success_any": success_any}
     assert SUITE.keep_demo(metrics) == (success > 0)
 

@@ -83,15 +83,15 @@ def test_episode_metrics_use_the_last_step_and_keep_rule() -> None:
     def step(score: float, dist: float, **extra: float) -> StepResult:
         return StepResult(reward=score, success=False, info={"scaled_success": score, "distance_cm": dist, **extra})
 
-    m = SUITE.episode_metrics([step(0.9, 4.0), step(0.4, 7.0)])
+    m = SUITE.episode_metrics([step(0.9, 4.0), step(0.4, 7.0)], task="reach_cube")
     assert m == {"scaled_success": 0.4, "distance_cm": 7.0}
     assert not SUITE.keep_demo(m)
     assert SUITE.keep_demo({"scaled_success": 0.9, "distance_cm": 100 * CUBE_HALF_WIDTH + 1.2})
-    moved = SUITE.episode_metrics([step(1.0, 0.0, target_scaled_success=0.9, target_distance_cm=1.0)])
+    moved = SUITE.episode_metrics([step(1.0, 0.0, target_scaled_success=0.9, target_distance_cm=1.0)], task="reach_cube")
     assert moved["target_distance_cm"] == 1.0 and SUITE.keep_demo(moved)
     assert not SUITE.keep_demo({**moved, "target_distance_cm": 3.0})
     with pytest.raises(EvalkitError):
-        SUITE.episode_metrics([])
+        SUITE.episode_metrics([], task="reach_cube")
 
 
 def _write_cortexbench_demo(path: Path, steps: int, size: int, seed: int) -> dict[str, np.ndarray]:
