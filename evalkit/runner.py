@@ -246,71 +246,111 @@ def run_cell(spec: CellSpec) -> dict[str, Any]:
 
 
 def _run_new_cell(spec: CellSpec, path: Path) -> dict[str, Any]:
-    """Run ``spec`` and write its record at ``path``."""
-    suite, task = spec.suite, spec.task
-    task_spec = suite.task_spec(task)
+    """Run ``spec`` and write its record at ``path``: demos and their embeddings, then BC with
+    its evaluations, then the record."""
+    check_cell(spec)
     times = {"demos": 0.0, "render": 0.0, "embed": 0.0, "train": 0.0, "rollout": 0.0}
     torch.manual_seed(spec.seed)
     np.random.seed(spec.seed % (2**32))
+    data = training_data(spec, times)
+    run = train_and_evaluate(spec, data, times)
+    record = build_record(spec, data, run, times)
+    write_record(path, record)
+    record["_path"] = str(path)
+    return record
 
-    t0 = time.perf_counter()
-    cache = EmbeddingCache(progress=spec.progress)
-    state_oracle = spec.backbone.inputs == "state"
+
+def check_cell(spec: CellSpec) -> None:
+    """Settings that cannot go together, refused before any work."""
     if spec.demos_path and spec.protocol.demo_noise:
         raise EvalkitError("protocol.demo_noise applies to the demos evalkit's expert records; "
                            "drop it, or drop demos_path=")
-    if state_oracle and spec.demos_path:
+    if spec.backbone.inputs == "state" and spec.demos_path:
         raise EvalkitError("backbone=state reads the simulator states of evalkit's own demos; "
                            "drop demos_path= (external demo files hold frames, not states)")
-    if state_oracle:  # the simulator's observation at every stored state; nothing rendered
-        demos = ensure_demos(suite, task, spec.protocol.demos, progress=spec.progress,
-                             noise=spec.protocol.demo_noise)
-        times["demos"] = time.perf_counter() - t0
-        embeddings = demo_state_observations(spec, demos, times)
-        goals = None  # the observation holds the goal where the task has one
-    elif spec.demos_path:  # frames come from the file (e.g. R3M pickles), not from re-rendering
+
+
+@dataclass
+class TrainingData:
+    """The demos of a cell and what the policy learns from."""
+
+    demos: Any  # DemoSet, or the external demos
+    dataset: BCDataset
+    embed_dim: int  # the backbone's, or the task's observation size (state oracle)
+    goal_dim: int  # 0 without goal images; the policy input is [frames ++ goal ++ proprio]
+    cache_stats: dict[str, Any]
+
+
+def training_data(spec: CellSpec, times: dict[str, float]) -> TrainingData:
+    """The cell's demos and their embeddings (state observations for the state oracle), checked finite."""
+    suite, task = spec.suite, spec.task
+    goal_image = suite.task_spec(task).goal_image
+    t0 = time.perf_counter()
+    cache = EmbeddingCache(progress=spec.progress)
+    state_oracle = spec.backbone.inputs == "state"
+    if spec.demos_path:  # frames come from the file (e.g. R3M pickles), not from re-rendering
         from evalkit.external_demos import external_embeddings
 
         demos = suite.load_external_demos(Path(spec.demos_path), task, spec.camera).head(spec.protocol.demos)
         times["demos"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         embeddings = external_embeddings(spec.backbone, demos, cache.stats)
-        goals = external_goal_embeddings(spec, demos) if task_spec.goal_image else None
+        goals = external_goal_embeddings(spec, demos) if goal_image else None
         times["embed"] = time.perf_counter() - t0
     else:
         demos = ensure_demos(suite, task, spec.protocol.demos, progress=spec.progress,
                              noise=spec.protocol.demo_noise)
         times["demos"] = time.perf_counter() - t0
-        embeddings = demo_embeddings(spec, demos, cache, times)
-        goals = demo_goal_embeddings(spec, demos, cache, times) if task_spec.goal_image else None
+        if state_oracle:  # the simulator's observation at every stored state; nothing rendered
+            embeddings, goals = demo_state_observations(spec, demos, times), None  # the observation holds the goal
+        else:
+            embeddings = demo_embeddings(spec, demos, cache, times)
+            goals = demo_goal_embeddings(spec, demos, cache, times) if goal_image else None
     source = f"demos {demos.path}" if getattr(demos, "path", None) else f"demos of {suite.name}/{task}"
     for ep, emb in zip(demos.episodes, embeddings):  # nothing non-finite reaches training
         require_finite(emb, f"{'observations' if state_oracle else 'embeddings'} of {source}, episode seed "
                             f"{getattr(ep, 'seed', getattr(ep, 'index', '?'))}")
         require_finite(ep.proprio, f"proprioception in {source}")
         require_finite(ep.actions, f"actions in {source}")
-    data = BCDataset.from_episodes(embeddings, [e.proprio for e in demos.episodes],
-                                   [e.actions for e in demos.episodes], goals)
+    dataset = BCDataset.from_episodes(embeddings, [e.proprio for e in demos.episodes],
+                                      [e.actions for e in demos.episodes], goals)
+    return TrainingData(demos, dataset, int(dataset.embeddings.shape[1]),
+                        0 if goals is None else int(dataset.goals.shape[1]), cache.stats.__dict__)
 
-    embed_dim = int(data.embeddings.shape[1])  # the backbone's, or the task's observation size (state oracle)
-    goal_dim = 0 if goals is None else int(data.goals.shape[1])  # policy input: [frames ++ goal ++ proprio]
-    policy = BCPolicy(embed_dim, goal_dim + task_spec.proprio_dim, task_spec.action_dim,
+
+@dataclass
+class TrainedRun:
+    """What training with periodic evaluation produced."""
+
+    train: dict[str, Any]
+    evaluations: list[dict[str, Any]]
+    highest: dict[str, float]
+    final: dict[str, float]
+    best: int
+    input_dim: int
+    video_files: list[str]
+    rollout_times: dict[str, Any]
+
+
+def train_and_evaluate(spec: CellSpec, data: TrainingData, times: dict[str, float]) -> TrainedRun:
+    """Behaviour cloning with the protocol's evaluations (scalars and videos where asked for)."""
+    from evalkit.logging_utils import run_logger
+    from evalkit.records import cell_id
+    from evalkit.video import VideoKeeper
+
+    suite, task, task_spec = spec.suite, spec.task, spec.suite.task_spec(spec.task)
+    policy = BCPolicy(data.embed_dim, data.goal_dim + task_spec.proprio_dim, task_spec.action_dim,
                       spec.policy).to(spec.device)
     evaluator = Evaluator(suite, task, spec.camera, spec.render, spec.backbone,
                           num_envs=spec.num_envs or spec.protocol.eval.episodes, device=spec.device,
                           progress=spec.progress,
                           film=int(spec.video.get("episodes", 1)) if spec.video.get("enabled") else 0)
     evaluations: list[dict[str, Any]] = []
-    from evalkit.logging_utils import run_logger
-    from evalkit.records import cell_id
-    from evalkit.video import VideoKeeper
-
     run_name = cell_id(spec.cell())
     scalars = run_logger(spec.loggers, run_name, spec.results_dir, spec.resolved_config)
-    videos = (VideoKeeper(spec.results_dir / "videos" / run_name, suite.primary_metric, spec.protocol.train.unit,
-                          int(spec.video.get("fps", 20))) if spec.video.get("enabled") else None)
-
     unit_name = spec.protocol.train.unit
+    videos = (VideoKeeper(spec.results_dir / "videos" / run_name, suite.primary_metric, unit_name,
+                          int(spec.video.get("fps", 20))) if spec.video.get("enabled") else None)
 
     def on_eval(point: EvalPoint) -> None:
         t = time.perf_counter()
@@ -327,8 +367,7 @@ def _run_new_cell(spec: CellSpec, path: Path) -> dict[str, Any]:
         log.info("%s %s %d: %s", task, unit_name, unit, ", ".join(f"{m}={res[m]:.3f}" for m in suite.metrics))
 
     try:
-        t0 = time.perf_counter()
-        train = train_bc(policy, data, spec.protocol.train, spec.seed, on_eval, device=spec.device,
+        train = train_bc(policy, data.dataset, spec.protocol.train, spec.seed, on_eval, device=spec.device,
                          progress=spec.progress)
         times["train"] = train["seconds"]
         if scalars.enabled:
@@ -341,16 +380,23 @@ def _run_new_cell(spec: CellSpec, path: Path) -> dict[str, Any]:
     finally:
         evaluator.close()
         scalars.close()
-    record = {
+    return TrainedRun(train, evaluations, highest, final, best, policy.input_dim, video_files,
+                      evaluator.times.as_dict())
+
+
+def build_record(spec: CellSpec, data: TrainingData, run: TrainedRun, times: dict[str, float]) -> dict[str, Any]:
+    """The run's record: its cell, the evaluations and their summary, and everything that made them."""
+    suite = spec.suite
+    return {
         "cell": {k: v for k, v in spec.cell().items() if k in ("suite", "task", "camera", "backbone", "protocol", "seed")},
         "benchmark_id": spec.bench_id,
         "primary_metric": suite.primary_metric,
-        "highest": highest,  # the metrics of one evaluation: the one with the best primary metric
-        "highest_evaluation": best,  # its index in "evaluations" (the earlier one on a tie)
-        "final": final,
-        "evaluations": evaluations,
+        "highest": run.highest,  # the metrics of one evaluation: the one with the best primary metric
+        "highest_evaluation": run.best,  # its index in "evaluations" (the earlier one on a tie)
+        "final": run.final,
+        "evaluations": run.evaluations,
         "backbone": {
-            "name": spec.backbone.name, "arch": spec.backbone.arch, "embed_dim": embed_dim,
+            "name": spec.backbone.name, "arch": spec.backbone.arch, "embed_dim": data.embed_dim,
             "inputs": spec.backbone.inputs,
             "weights_source": spec.backbone.weights.source, "weights_sha256": spec.backbone.weights.sha256,
             "weights_notes": spec.backbone.weights.notes, "preprocessing": spec.backbone.preprocessing.as_dict(),
@@ -360,23 +406,20 @@ def _run_new_cell(spec: CellSpec, path: Path) -> dict[str, Any]:
         "protocol": {**spec.protocol.as_dict(), "seeds": spec.protocol.seeds,  # the seeds the protocol asks for
                      "differences_from_paper": (protocol_differences(spec.protocol, spec.reference_protocol)
                                                 if spec.reference_protocol else {})},
-        "policy": {"name": spec.policy_name, **spec.policy.__dict__, "input_dim": policy.input_dim},
+        "policy": {"name": spec.policy_name, **spec.policy.__dict__, "input_dim": run.input_dim},
         "render": {**spec.render.quality(), "backend": gl_backend()},
-        "demos": {**demos.summary(), "expert_note": suite.expert_note(task)},
-        "training": {"loss_first": train["losses"][0] if train["losses"] else None,
-                     "loss_last": train["losses"][-1] if train["losses"] else None,
-                     "optimizer_steps": train["optimizer_steps"],
-                     "epochs": train["epochs"],
+        "demos": {**data.demos.summary(), "expert_note": suite.expert_note(spec.task)},
+        "training": {"loss_first": run.train["losses"][0] if run.train["losses"] else None,
+                     "loss_last": run.train["losses"][-1] if run.train["losses"] else None,
+                     "optimizer_steps": run.train["optimizer_steps"],
+                     "epochs": run.train["epochs"],
                      # the mean loss of the epoch before each evaluation (None: before training)
-                     "loss_at_evaluations": [train["losses"][e["epochs"] - 1] if e["epochs"] else None
-                                             for e in evaluations]},
-        "embedding_cache": cache.stats.__dict__,
-        **({"videos": video_files} if video_files else {}),
-        "seconds": {**{k: round(v, 2) for k, v in times.items()}, "rollout_breakdown": evaluator.times.as_dict()},
+                     "loss_at_evaluations": [run.train["losses"][e["epochs"] - 1] if e["epochs"] else None
+                                             for e in run.evaluations]},
+        "embedding_cache": data.cache_stats,
+        **({"videos": run.video_files} if run.video_files else {}),
+        "seconds": {**{k: round(v, 2) for k, v in times.items()}, "rollout_breakdown": run.rollout_times},
         "versions": package_versions(suite.versions()),
         "git_sha": git_sha(),
         "config": spec.resolved_config,
     }
-    write_record(path, record)
-    record["_path"] = str(path)
-    return record
