@@ -98,6 +98,11 @@ class TaskEnv(abc.ABC):
                                f"entries, got {a.shape[0]}")
         return self._step(np.clip(a, self.spec.action_low, self.spec.action_high))
 
+    @property
+    def dt(self) -> float:
+        """Simulated seconds per step (the control step); Gymnasium's ``render_fps`` is ``1 / dt``."""
+        raise NotImplementedError(f"{type(self).__name__} does not say its control step (dt)")
+
     @abc.abstractmethod
     def _reset(self, seed: int) -> None:
         """Start the episode of ``seed`` (the suite's part of :meth:`reset`)."""

@@ -149,6 +149,11 @@ class DMCTaskEnv(TaskEnv):
         forward_keeping_warmstart(self.model, self.data)
         self._seed = int(seed)
 
+    @property
+    def dt(self) -> float:
+        """Simulated seconds per step (dm_control's control timestep x the action repeat)."""
+        return float(self._env.control_timestep()) * ACTION_REPEAT
+
     def _step(self, a: np.ndarray) -> StepResult:
         """Apply one action (in ``[-1, 1]``) for one control step."""
         reward = 0.0

@@ -155,6 +155,11 @@ class MetaWorldTaskEnv(TaskEnv):
         self._seed = int(seed)
         log.debug("metaworld %s reset(seed=%d): rand_vec=%s", self.task, seed, env._last_rand_vec)
 
+    @property
+    def dt(self) -> float:
+        """Simulated seconds per step (MetaWorld's ``frame_skip`` x timestep: 0.0125)."""
+        return float(self._env.dt)
+
     def _step(self, action: np.ndarray) -> StepResult:
         """Apply one action (in ``[-1, 1]``; MetaWorld steps in float32)."""
         a = action.astype(np.float32)

@@ -299,6 +299,11 @@ class TriFingerTaskEnv(TaskEnv):
         self._plan = self._plan + delta
         self._t += 1
 
+    @property
+    def dt(self) -> float:
+        """Simulated seconds per step (:data:`STEP_SIZE` x :data:`SIM_DT`: 0.4)."""
+        return STEP_SIZE * SIM_DT
+
     def _step(self, action: np.ndarray) -> StepResult:
         """Apply one fingertip-delta action (cm) for 0.4 s; the step's score is CortexBench's scaled success."""
         self._advance(action)
