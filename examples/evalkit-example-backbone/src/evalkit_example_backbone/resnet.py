@@ -23,6 +23,8 @@ from typing import Any
 import torch
 
 from evalkit.backbones import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
     Backbone,
     Preprocessing,
     PublishedWeights,
@@ -32,7 +34,6 @@ from evalkit.backbones import (
     register_backbone,
     take_entry,
 )
-from evalkit.backbones.base import IMAGENET_MEAN, IMAGENET_STD
 
 NAME = "example_resnet18"
 HOMEPAGE = "https://pytorch.org/vision/stable/models/generated/torchvision.models.resnet18.html"
