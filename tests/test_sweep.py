@@ -98,13 +98,22 @@ WORKER = textwrap.dedent("""
     root, counter = Path(sys.argv[1]), Path(sys.argv[2])
     ep = Episode(7, np.zeros((6, 3)), np.zeros((6, 2), np.float32), np.zeros((6, 1), np.float32))
 
+    arrivals = counter.with_name("arrived.txt")
+
     def frames():
         with open(counter, "a") as f:
             f.write("computed\\n")
-        time.sleep(1.0)  # the other worker arrives while this one computes
+        deadline = time.time() + 120  # hold the entry until the other worker has asked for it too
+        while arrivals.read_text().count("arrived") < 2 and time.time() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.3)  # it is now waiting on the entry's lock
+        with open(counter, "a") as f:
+            f.write(f"done {arrivals.read_text().count('arrived')}\\n")
         return np.random.default_rng(0).integers(0, 255, (6, 32, 32, 3), dtype=np.uint8)
 
     cache = EmbeddingCache(root)
+    with open(arrivals, "a") as f:
+        f.write("arrived\\n")
     emb = cache.get_or_compute(create_backbone("tiny_test"), Suite(), "t", "c", RenderSettings(), ep, frames)
     print(f"{emb.shape} {float(emb.sum()):.6f} hits={cache.stats.hits}")
 """)
@@ -119,7 +128,9 @@ def test_parallel_workers_share_the_embedding_cache(tmp_path):
     outs = [p.communicate(timeout=300) for p in procs]
     for p, (out, err) in zip(procs, outs):
         assert p.returncode == 0, err[-2000:]
-    assert counter.read_text().count("computed") == 1  # one worker computed, the other waited and read
+    log = counter.read_text()
+    assert log.count("computed") == 1  # one worker computed, the other waited and read
+    assert "done 2" in log  # the other had asked for the entry before it was written: they overlapped
     lines = sorted(o.strip() for o, _ in outs)
     assert lines[0].split()[:2] == lines[1].split()[:2] and {ln.split()[-1] for ln in lines} == {"hits=0", "hits=1"}
     assert not list((tmp_path / "cache").rglob("*.tmp"))
@@ -132,11 +143,14 @@ def test_sweep_resumes_after_sigkill(tmp_path, tmp_path_factory, gl_backend):
     args = ["run", "-m", *SHRUNK, "seed=0,1", f"results_dir={res}"]
     proc = subprocess.Popen(evalkit_cmd(*args), cwd=tmp_path, env=env_for(home), stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
+    running = res / "runs" / ".running"
     try:
-        deadline = time.time() + 400
-        while not records(res) and time.time() < deadline and proc.poll() is None:
-            time.sleep(0.05)
-        assert records(res), "no record appeared"
+        deadline = time.time() + 400  # the second cell has started (its marker is there): stop, then kill
+        while not (running.is_dir() and list(running.glob("*seed1__*.json"))) and time.time() < deadline \
+                and proc.poll() is None:
+            time.sleep(0.01)
+        os.killpg(proc.pid, signal.SIGSTOP)
+        assert list(running.glob("*seed1__*.json")), "the second cell never started"
         os.killpg(proc.pid, signal.SIGKILL)  # the sweep dies while it runs the second cell
     finally:
         if proc.poll() is None:
