@@ -42,11 +42,14 @@ def test_list(tmp_path):
     ("suite=metaworld task=nope", ["unknown metaworld task 'nope'", "drawer-open"]),
     ("suite=metaworld camera=nope", ["unknown metaworld camera 'nope'", "top_cap2"]),
 ])
-def test_unknown_names_are_one_line_errors(tmp_path, override, words):
-    out = evalkit("run", *override.split(), f"results_dir={tmp_path / 'res'}", home=tmp_path, cwd=tmp_path)
-    assert out.returncode != 0
-    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, out.stderr
+def test_unknown_names_are_one_line_errors(tmp_path, override, words, capsys, monkeypatch):
+    from evalkit.cli import main  # in this process: the names are checked before Hydra or a simulator
+
+    monkeypatch.setenv("EVALKIT_HOME", str(tmp_path))
+    assert main(["run", *override.split(), f"results_dir={tmp_path / 'res'}"]) == 2
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
     for w in words:
         assert w in lines[0]
     assert not records(tmp_path / "res")
