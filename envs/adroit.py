@@ -67,9 +67,8 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
-from evalkit.envs.base import Expert, StepResult, Suite, TaskEnv, TaskSpec
-from evalkit.envs.mujoco_state import (LazyRenderer, forward_keeping_warmstart, prepare_env, read_state,
-                                        state_size, write_state)
+from evalkit.envs.base import Expert, StepResult, Suite, TaskSpec
+from evalkit.envs.mujoco_state import MujocoTaskEnv, forward_keeping_warmstart, prepare_env, state_size
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
 
@@ -168,7 +167,7 @@ def build_model(task: str) -> Any:
     return copy.deepcopy(_compiled_model(task))
 
 
-class AdroitTaskEnv(TaskEnv):
+class AdroitTaskEnv(MujocoTaskEnv):
     """One Adroit task, deterministic for a reset seed.
 
     Args:
@@ -182,12 +181,9 @@ class AdroitTaskEnv(TaskEnv):
         import mujoco
 
         self._mujoco = mujoco
-        self._suite = suite
-        self.task = task
+        model = build_model(task)
+        self._setup_mujoco(suite, task, render, model, mujoco.MjData(model))
         self.info = TASKS[task]
-        self.spec = suite.task_spec(task)
-        self.model = build_model(task)
-        self.data = mujoco.MjData(self.model)
         m = self.model
         if m.nu != self.info.action_dim:
             raise EvalkitError(f"adroit {task}: model has {m.nu} actuators, expected {self.info.action_dim}")
@@ -212,7 +208,6 @@ class AdroitTaskEnv(TaskEnv):
             self._n_params = 6
         self._dt = FRAME_SKIP * float(m.opt.timestep)
         self._physics_size = state_size(m)
-        self._frames = LazyRenderer(m, render, f"adroit {task}")
         self._seed: int | None = None
         self.pen_length = 1.0
         self.tar_length = 1.0
@@ -378,7 +373,7 @@ class AdroitTaskEnv(TaskEnv):
     # --- state ---------------------------------------------------------------------------
     def get_state(self) -> np.ndarray:
         """``mjSTATE_INTEGRATION`` state ++ the per-episode model values (:meth:`model_params`)."""
-        return np.concatenate([read_state(self.model, self.data), self.model_params()])
+        return np.concatenate([super().get_state(), self.model_params()])
 
     @property
     def state_size(self) -> int:
@@ -394,18 +389,10 @@ class AdroitTaskEnv(TaskEnv):
                 "(a state from another task or MuJoCo version?)"
             )
         self._set_model_params(state[self._physics_size:])
-        write_state(self.model, self.data, state[:self._physics_size], f"adroit {self.task}")
+        super().set_state(state[:self._physics_size])
         self._started = True
 
-    # --- rendering -----------------------------------------------------------------------
-    def render(self, camera: str) -> np.ndarray:
-        """The current frame from ``camera``, ``uint8 [H, W, 3]``, upright."""
-        self._suite.check_camera(camera)
-        return self._frames.render(self.data, camera)
-
-    def close(self) -> None:
-        """Close the renderer."""
-        self._frames.close()
+    # render and close: MujocoTaskEnv's
 
 
 # --- CortexBench demo pickles ------------------------------------------------------------------

@@ -79,8 +79,8 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
-from evalkit.envs.base import Expert, StepResult, Suite, TaskEnv, TaskSpec
-from evalkit.envs.mujoco_state import LazyRenderer, forward_keeping_warmstart, prepare_env, read_state, write_state
+from evalkit.envs.base import Expert, StepResult, Suite, TaskSpec
+from evalkit.envs.mujoco_state import MujocoTaskEnv, forward_keeping_warmstart, prepare_env
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
 
@@ -213,7 +213,7 @@ def _quat_angle(q0: np.ndarray, q1: np.ndarray) -> float:
     return 2.0 * float(np.arccos(min(1.0, d)))
 
 
-class FrankaKitchenTaskEnv(TaskEnv):
+class FrankaKitchenTaskEnv(MujocoTaskEnv):
     """One kitchen task, deterministic for a reset seed.
 
     Args:
@@ -227,11 +227,8 @@ class FrankaKitchenTaskEnv(TaskEnv):
         import mujoco
 
         self._mujoco = mujoco
-        self._suite = suite
-        self.task = task
-        self.spec = suite.task_spec(task)
-        self.model = build_model()
-        self.data = mujoco.MjData(self.model)
+        model = build_model()
+        self._setup_mujoco(suite, task, render, model, mujoco.MjData(model))
         m = self.model
         if m.nkey < 1:
             raise EvalkitError("the kitchen model has no keyframe to start from")
@@ -260,7 +257,6 @@ class FrankaKitchenTaskEnv(TaskEnv):
         self._kettle_qadr = int(m.jnt_qposadr[kettle.id])
         self._kettle_start = self._key_qpos[self._kettle_qadr:self._kettle_qadr + 7].copy()
 
-        self._frames = LazyRenderer(self.model, render, f"franka_kitchen {task}")
         self._seed: int | None = None
         self.desk_shift = np.zeros(3)
 
@@ -345,24 +341,7 @@ class FrankaKitchenTaskEnv(TaskEnv):
         """
         return np.concatenate([self.data.qpos, self.data.qvel, self.desk_shift]).astype(np.float64)
 
-    # --- state ---------------------------------------------------------------------------
-    def get_state(self) -> np.ndarray:
-        """MuJoCo's ``mjSTATE_INTEGRATION`` state (time, qpos, qvel, act, ctrl, warm start, ...)."""
-        return read_state(self.model, self.data)
-
-    def set_state(self, state: np.ndarray) -> None:
-        """Restore a state from :meth:`get_state` (after ``reset`` with the episode's seed)."""
-        write_state(self.model, self.data, state, f"franka_kitchen {self.task}")
-
-    # --- rendering -----------------------------------------------------------------------
-    def render(self, camera: str) -> np.ndarray:
-        """The current frame from ``camera``, ``uint8 [H, W, 3]``, upright."""
-        self._suite.check_camera(camera)
-        return self._frames.render(self.data, camera)
-
-    def close(self) -> None:
-        """Close the renderer."""
-        self._frames.close()
+    # state (get_state, set_state), render and close: MujocoTaskEnv's
 
 
 class FrankaKitchenSuite(Suite):

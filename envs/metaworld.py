@@ -47,8 +47,8 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
-from evalkit.envs.base import Expert, StepResult, Suite, TaskEnv, TaskSpec
-from evalkit.envs.mujoco_state import LazyRenderer, forward_keeping_warmstart, prepare_env, read_state, write_state
+from evalkit.envs.base import Expert, StepResult, Suite, TaskSpec
+from evalkit.envs.mujoco_state import LazyRenderer, MujocoTaskEnv, forward_keeping_warmstart, prepare_env
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings, TargetBodyCamera
 
@@ -81,7 +81,7 @@ def _env_id(task: str) -> str:
     return f"{task}-v3-goal-observable"
 
 
-class MetaWorldTaskEnv(TaskEnv):
+class MetaWorldTaskEnv(MujocoTaskEnv):
     """One MetaWorld v3 task (goal-observable variant), deterministic for a reset seed.
 
     Args:
@@ -179,10 +179,6 @@ class MetaWorldTaskEnv(TaskEnv):
         return self._obs.copy()
 
     # --- state ---------------------------------------------------------------------------
-    def get_state(self) -> np.ndarray:
-        """MuJoCo's ``mjSTATE_INTEGRATION`` state as a flat ``float64`` vector."""
-        return read_state(self._env.model, self._env.data)
-
     def set_state(self, state: np.ndarray) -> None:
         """Restore a state from :meth:`get_state` (after ``reset`` with the episode's seed).
 
@@ -196,7 +192,7 @@ class MetaWorldTaskEnv(TaskEnv):
         frame, as after a reset.
         """
         env = self._env
-        write_state(env.model, env.data, state, f"metaworld {self.task}")
+        super().set_state(state)
         if env._target_pos is not None:
             env._prev_obs = env._get_curr_obs_combined_no_goal()
             obs = env._get_obs()
@@ -217,19 +213,20 @@ class MetaWorldTaskEnv(TaskEnv):
         return obs
 
     # --- rendering -----------------------------------------------------------------------
+    def render_camera(self, camera: str) -> Any:
+        """``top_cap2`` is CortexBench's free camera (:data:`TOP_CAP2`); the others are the model's."""
+        return TOP_CAP2 if camera == "top_cap2" else camera
+
     def render(self, camera: str) -> np.ndarray:
         """The current frame from ``camera``, ``uint8 [H, W, 3]``, upright."""
-        self._suite.check_camera(camera)
-        if camera == "top_cap2":
-            return self._frames.render(self._env.data, TOP_CAP2)
-        frame = self._frames.render(self._env.data, camera)
+        frame = super().render(camera)
         if camera in _ROTATE_180:
             frame = np.ascontiguousarray(frame[::-1, ::-1])
         return frame
 
     def close(self) -> None:
         """Close the renderer and the MetaWorld env."""
-        self._frames.close()
+        super().close()
         if self._env is not None:
             self._env.close()
 

@@ -1,4 +1,5 @@
-"""What every MuJoCo-driven suite shares: env preparation, exact state save/restore, a lazily made renderer.
+"""What every MuJoCo-driven suite shares: env preparation, exact state save/restore, a lazily made
+renderer, and :class:`MujocoTaskEnv`, the base of their task envs.
 
 A stored state is MuJoCo's ``mjSTATE_INTEGRATION`` vector (time, qpos, qvel, act, ctrl,
 warm start, ...). Restoring it runs a forward pass that keeps the stored solver warm start,
@@ -12,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from evalkit.envs.base import TaskEnv
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings, SceneRenderer, configure_gl
 
@@ -101,3 +103,50 @@ class LazyRenderer:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+class MujocoTaskEnv(TaskEnv):
+    """The base of a task env simulated by MuJoCo.
+
+    It declares what experts and tools may read of it, :attr:`model` and :attr:`data`, and
+    gives every such suite the same exact state (``mjSTATE_INTEGRATION``: :func:`read_state`,
+    :func:`write_state`), the same lazily made renderer and the same camera check. A subclass
+    calls :meth:`_setup_mujoco` in its constructor and implements ``_reset`` and ``_step``;
+    it extends :meth:`get_state`/:meth:`set_state` where its episodes keep more than MuJoCo's
+    state (Adroit's per-episode model values).
+    """
+
+    model: Any
+    """The ``mujoco.MjModel`` (read-only for experts)."""
+    data: Any
+    """The ``mujoco.MjData`` of the running episode (read-only for experts)."""
+
+    def _setup_mujoco(self, suite: Any, task: str, render: RenderSettings | None, model: Any, data: Any) -> None:
+        """Keep the suite, task, spec, model and data; make the renderer (its GL context on first use)."""
+        self._suite = suite
+        self.task = task
+        self.spec = suite.task_spec(task)
+        self.model = model
+        self.data = data
+        self._frames = LazyRenderer(model, render, f"{suite.name} {task}")
+
+    def get_state(self) -> np.ndarray:
+        """MuJoCo's ``mjSTATE_INTEGRATION`` state (time, qpos, qvel, act, ctrl, warm start, ...)."""
+        return read_state(self.model, self.data)
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Restore a state from :meth:`get_state` (after ``reset`` with the episode's seed)."""
+        write_state(self.model, self.data, state, f"{self._suite.name} {self.task}")
+
+    def render_camera(self, camera: str) -> Any:
+        """What the renderer is given for ``camera`` (a name; a suite with free cameras maps it)."""
+        return camera
+
+    def render(self, camera: str) -> np.ndarray:
+        """The current frame from ``camera``, ``uint8 [H, W, 3]``, upright."""
+        self._suite.check_camera(camera)
+        return self._frames.render(self.data, self.render_camera(camera))
+
+    def close(self) -> None:
+        """Close the renderer."""
+        self._frames.close()
