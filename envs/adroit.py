@@ -404,15 +404,9 @@ def _external_classes() -> tuple[type, type]:
 
 def cortexbench_pickle_path(root: Path, task: str) -> Path:
     """``root`` itself if it is a file, else ``<root>/<task>-v0.pickle`` or ``<root>/<task>.pickle``."""
-    root = Path(root).expanduser()
-    if root.is_file():
-        return root
-    for name in (TASKS[task].original, task):
-        path = root / f"{name}.pickle"
-        if path.exists():
-            return path
-    raise EvalkitError(f"no CortexBench demo file for adroit task {task!r} under {root} "
-                       f"(expected {TASKS[task].original}.pickle or {task}.pickle)")
+    from evalkit.external_demos import demo_file
+
+    return demo_file(root, (TASKS[task].original, task), f"CortexBench demo file for adroit task {task!r}")
 
 
 def load_cortexbench_demos(root: Path, task: str, camera: str) -> Any:
@@ -432,7 +426,7 @@ def load_cortexbench_demos(root: Path, task: str, camera: str) -> Any:
     """
     if camera != "vil_camera":
         raise EvalkitError(f"CortexBench's Adroit demo frames come from vil_camera, not {camera!r}")
-    from evalkit.external_demos import file_sha256
+    from evalkit.fileio import sha256_file
 
     ExternalDemoSet, ExternalEpisode = _external_classes()
     info = TASKS[task]
@@ -474,7 +468,7 @@ def load_cortexbench_demos(root: Path, task: str, camera: str) -> Any:
         ep.init_state_dict = {k: np.asarray(v) for k, v in init.items()}
         ep.rewards = np.asarray(p["rewards"], dtype=np.float64)
         episodes.append(ep)
-    sha = file_sha256(path)
+    sha = sha256_file(path)
     log.info("read %d CortexBench Adroit demo paths from %s (sha256 %s)", len(episodes), path, sha[:12])
     return ExternalDemoSet("cortexbench-adroit", path, sha, episodes, len(episodes))
 

@@ -265,15 +265,9 @@ class DMCSuite(Suite):
 
 def cortexbench_pickle_path(root: Path, task: str) -> Path:
     """``root`` itself if it is a file, else ``<root>/dmc_<task>-v1.pickle`` or ``<root>/<task>.pickle``."""
-    root = Path(root).expanduser()
-    if root.is_file():
-        return root
-    for name in (cortexbench_env_id(task), task):
-        p = root / f"{name}.pickle"
-        if p.exists():
-            return p
-    raise EvalkitError(f"no CortexBench DMC demo file for task {task!r} under {root} "
-                       f"(expected {cortexbench_env_id(task)}.pickle or {task}.pickle)")
+    from evalkit.external_demos import demo_file
+
+    return demo_file(root, (cortexbench_env_id(task), task), f"CortexBench DMC demo file for task {task!r}")
 
 
 def load_cortexbench_demos(root: Path, task: str, camera: str, action_dim: int) -> Any:
@@ -289,7 +283,8 @@ def load_cortexbench_demos(root: Path, task: str, camera: str, action_dim: int) 
         EvalkitError: missing file, a camera other than ``camera0``, wrong layout, or
             inconsistent lengths.
     """
-    from evalkit.external_demos import ExternalDemoSet, ExternalEpisode, file_sha256
+    from evalkit.external_demos import ExternalDemoSet, ExternalEpisode
+    from evalkit.fileio import sha256_file
 
     if camera != "camera0":
         raise EvalkitError(f"CortexBench's DMC demos were rendered from camera 0 (camera0), not {camera!r}")
@@ -321,6 +316,6 @@ def load_cortexbench_demos(root: Path, task: str, camera: str, action_dim: int) 
             images = np.clip(images, 0, 255).astype(np.uint8)
         episodes.append(ExternalEpisode(np.ascontiguousarray(images), np.zeros((len(actions), 0), np.float32),
                                         actions, i))
-    sha = file_sha256(path)
+    sha = sha256_file(path)
     log.info("read %d CortexBench DMC demo paths from %s (sha256 %s)", len(episodes), path, sha[:12])
     return ExternalDemoSet("cortexbench-dmc", path, sha, episodes, len(episodes))

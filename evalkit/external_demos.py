@@ -13,18 +13,17 @@ Unpickling runs code from the file: load only files from a source you trust.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
 from evalkit.errors import EvalkitError
 from evalkit.entries import load_checked, require_finite, save_checked_npy
-from evalkit.fileio import file_lock, stable_hash
+from evalkit.fileio import file_lock, sha256_file, stable_hash
 from evalkit.paths import subdir
 
 log = logging.getLogger(__name__)
@@ -76,13 +75,20 @@ class ExternalDemoSet:
         }
 
 
-def file_sha256(path: Path) -> str:
-    """sha256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+def demo_file(root: Path, names: Sequence[str], what: str) -> Path:
+    """``root`` itself if it is a file, else the first ``<root>/<name>.pickle`` that exists.
+
+    Raises:
+        EvalkitError: none exists; the message names the files looked for.
+    """
+    root = Path(root).expanduser()
+    if root.is_file():
+        return root
+    for name in names:
+        path = root / f"{name}.pickle"
+        if path.exists():
+            return path
+    raise EvalkitError(f"no {what} under {root} (expected {' or '.join(f'{n}.pickle' for n in names)})")
 
 
 def r3m_pickle_path(root: Path, task: str, camera: str) -> Path:
@@ -131,7 +137,7 @@ def load_r3m_demos(root: Path, task: str, camera: str, proprio_dim: int = 9) -> 
         if images.dtype != np.uint8:
             images = np.clip(images, 0, 255).astype(np.uint8)
         episodes.append(ExternalEpisode(np.ascontiguousarray(images), obs[:, :proprio_dim].copy(), actions, i))
-    sha = file_sha256(path)
+    sha = sha256_file(path)
     log.info("read %d R3M demo paths from %s (sha256 %s)", len(episodes), path, sha[:12])
     return ExternalDemoSet("r3m", path, sha, episodes, len(episodes))
 

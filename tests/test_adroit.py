@@ -364,7 +364,7 @@ def _write_cortexbench_pickle(env, path: Path, n_paths: int = 2, T: int = 5) -> 
 @needs_adroit
 @pytest.mark.sim
 def test_cortexbench_pickle_loader(make_env, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from evalkit.external_demos import file_sha256
+    from evalkit.fileio import sha256_file
 
     monkeypatch.setenv("EVALKIT_HOME", str(tmp_path / "home"))
 
@@ -372,7 +372,7 @@ def test_cortexbench_pickle_loader(make_env, tmp_path: Path, monkeypatch: pytest
     path = tmp_path / "pen-v0.pickle"
     raw = _write_cortexbench_pickle(env, path)
     demos = SUITE.load_external_demos(tmp_path, "pen", "vil_camera")
-    assert demos.source == "cortexbench-adroit" and demos.sha256 == file_sha256(path)
+    assert demos.source == "cortexbench-adroit" and demos.sha256 == sha256_file(path)
     assert len(demos.episodes) == 2 and demos.head(1).summary()["n"] == 1
     for ep, p in zip(demos.episodes, raw):
         np.testing.assert_array_equal(ep.frames, p["images"])

@@ -295,14 +295,15 @@ def test_cortexbench_pickle_loader_and_training(tmp_path: Path, monkeypatch: pyt
     """CortexBench's DMC pickles load, embed and train a BC policy without proprioception."""
     import evalkit
     from evalkit.config import TrainConfig
-    from evalkit.external_demos import external_embeddings, file_sha256
+    from evalkit.external_demos import external_embeddings
+    from evalkit.fileio import sha256_file
     from evalkit.policies.bc import BCPolicy, BCPolicyConfig
     from evalkit.train import BCDataset, train_bc
 
     monkeypatch.setenv("EVALKIT_HOME", str(tmp_path / "home"))
     path = _write_cortexbench_pickle(tmp_path / "dmc-expert-v1.0", "walker_walk")
     demos = SUITE.load_external_demos(tmp_path / "dmc-expert-v1.0", "walker_walk", "camera0")
-    assert len(demos.episodes) == 3 and demos.sha256 == file_sha256(path) and demos.source == "cortexbench-dmc"
+    assert len(demos.episodes) == 3 and demos.sha256 == sha256_file(path) and demos.source == "cortexbench-dmc"
     assert SUITE.load_external_demos(path, "walker_walk", "camera0").sha256 == demos.sha256  # the file itself
     with open(path, "rb") as f:
         raw = pickle.load(f)

@@ -293,14 +293,15 @@ def _write_r3m_pickle(root: Path, camera: str, name: str, n_paths: int = 3, T: i
 def test_r3m_pickle_loader_and_training(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import evalkit
     from evalkit.config import TrainConfig
-    from evalkit.external_demos import external_embeddings, file_sha256
+    from evalkit.external_demos import external_embeddings
+    from evalkit.fileio import sha256_file
     from evalkit.policies.bc import BCPolicy, BCPolicyConfig
     from evalkit.train import BCDataset, train_bc
 
     monkeypatch.setenv("EVALKIT_HOME", str(tmp_path / "home"))
     path = _write_r3m_pickle(tmp_path / "data", "left_cap2", "kitchen_knob1_on-v3")
     demos = SUITE.load_external_demos(tmp_path / "data", "knob1_on", "left_cap2")
-    assert len(demos.episodes) == 3 and demos.sha256 == file_sha256(path)
+    assert len(demos.episodes) == 3 and demos.sha256 == sha256_file(path)
     ep = demos.episodes[0]
     with open(path, "rb") as f:
         raw = pickle.load(f)
