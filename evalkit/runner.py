@@ -260,6 +260,15 @@ def _run_new_cell(spec: CellSpec, path: Path) -> dict[str, Any]:
     return record
 
 
+def peak_rss_mib() -> float:
+    """This process's peak resident set size (MiB), as the kernel counts it (``getrusage``)."""
+    import resource
+    import sys
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux, bytes on macOS
+    return round(peak / (2**20 if sys.platform == "darwin" else 2**10), 1)
+
+
 def check_cell(spec: CellSpec) -> None:
     """Settings that cannot go together, refused before any work."""
     if spec.demos_path and spec.protocol.demo_noise:
@@ -419,6 +428,7 @@ def build_record(spec: CellSpec, data: TrainingData, run: TrainedRun, times: dic
         "embedding_cache": data.cache_stats,
         **({"videos": run.video_files} if run.video_files else {}),
         "seconds": {**{k: round(v, 2) for k, v in times.items()}, "rollout_breakdown": run.rollout_times},
+        "memory": {"peak_rss_mib": peak_rss_mib()},  # this process's peak resident memory so far
         "versions": package_versions(suite.versions()),
         "git_sha": git_sha(),
         "config": spec.resolved_config,

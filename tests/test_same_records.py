@@ -19,8 +19,8 @@ from sweep_helpers import shared_home
 FIXTURE = Path(__file__).parent / "fixtures" / "record_5fa688f_metaworld_tiny_quick.json"
 PROTOCOL = {"name": "quick", "demos": 1, "eval": {"episodes": 2}, "train": {"length": 2, "eval_every": 1,
                                                                            "eval_offset": 0}}
-VARIES = {"created", "git_sha", "seconds", "config", "embedding_cache", "versions"}
-"""When, which commit, how fast, where (paths), whether the cache was warm, package versions."""
+VARIES = {"created", "git_sha", "seconds", "memory", "config", "embedding_cache", "versions"}
+"""When, which commit, how fast, how much memory, where (paths), whether the cache was warm, package versions."""
 
 
 @pytest.mark.sim
@@ -31,6 +31,7 @@ def test_a_record_of_5fa688f_is_written_again_identically(tmp_path, tmp_path_fac
                               render={"width": 64, "height": 64}, results_dir=str(tmp_path), progress=False)
     assert Path(now["_path"]).stem.endswith("b133b5dadf")  # the cell hash of the fixture's file name
     now = json.loads(Path(now["_path"]).read_text())  # as written
+    assert 100 < now["memory"]["peak_rss_mib"] < 64 * 1024  # the run's peak resident memory is recorded
     for key in sorted(set(before) | set(now)):
         if key in VARIES:
             continue
