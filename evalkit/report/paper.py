@@ -161,15 +161,21 @@ def with_paper_bars(ours: list[dict[str, Any]], published: dict[str, list[tuple[
     return paper + ours
 
 
+def _header(methods: list[str], cols: list[tuple[str, str | None]]) -> list[str]:
+    """``Tasks``, the paper's methods, then each of ours with its Δ to the method it stands for."""
+    header = ["Tasks"] + methods
+    for b, m in cols:
+        header += [f"{b} (ours)"] + ([f"Δ vs {m}"] if m else [])
+    return header
+
+
 def _task_rows_table(label: str, prs: list[PaperRow], ss: list[Sample], opts: ReportOptions) -> Table:
     """Rows: the paper's tasks; columns: the paper's methods, then ours and Δ (tab:franka)."""
     methods = list(dict.fromkeys(p.method for p in prs))
     tasks = list(dict.fromkeys(p.task for p in prs))
     pv = {(p.task, p.method): p for p in prs}
     cols = _our_columns(ss, methods, opts)
-    header = ["Tasks"] + methods
-    for b, m in cols:
-        header += [f"{b} (ours)"] + ([f"Δ vs {m}"] if m else [])
+    header = _header(methods, cols)
     rows, long, bars = [], [], []
     published: dict[str, list[tuple[str, PaperRow]]] = {}
     our_tasks = sorted({s.task for s in ss})
@@ -202,9 +208,7 @@ def _suite_rows_table(label: str, prs: list[PaperRow], ss: list[Sample], opts: R
     rows_def = list(dict.fromkeys((p.suite, p.task) for p in prs))
     pv = {(p.suite, p.method): p for p in prs}
     cols = _our_columns(ss, methods, opts)
-    header = ["Tasks"] + methods
-    for b, m in cols:
-        header += [f"{b} (ours)"] + ([f"Δ vs {m}"] if m else [])
+    header = _header(methods, cols)
     rows, long, bars = [], [], []
     published: dict[str, list[tuple[str, PaperRow]]] = {}
     for suite, shown in rows_def:
