@@ -3,7 +3,7 @@
 defaults:
   - backbone: random_vit_s16
   - suite: metaworld
-  - policy: auto          # auto: the suite config names its policy
+  - policy: auto          # auto: the suite names its policy
   - protocol: paper
   - launcher: basic       # basic (in-process) | joblib (process pool) | slurm | submitit_local | ray
   - _self_

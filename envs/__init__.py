@@ -1,49 +1,100 @@
 """Simulator suites, one module per suite, behind one interface (:mod:`evalkit.envs.base`).
 
-Suites are registered lazily by a ``"module:Class"`` string, so listing suites, tasks and
-cameras imports no simulator. Third-party suites can register through the
-``evalkit.suites`` entry-point group (the entry point names a ``module:Class``).
+A suite is a :class:`Suite` subclass registered with :func:`register_suite`, like backbones
+with :func:`evalkit.backbones.register_backbone`. It carries its own data: tasks, cameras,
+metrics, the policy ``policy=auto`` picks, and its values for each protocol
+(:attr:`Suite.protocols`), which the command line exposes as the ``suite`` config group.
+
+The built-in suites' modules import NumPy, not their simulators (those are imported when an
+env is made), so listing suites stays cheap. A suite in another package registers through the
+``evalkit.suites`` entry-point group: the entry point names the module that defines it
+(``my_pkg.suite``), or ``module:Class`` for a class that is not decorated. No file in evalkit
+changes, and no YAML is needed.
 """
 
 from __future__ import annotations
 
 import importlib
+import logging
+from collections.abc import Callable
 from importlib.metadata import entry_points
 
 from evalkit.envs.base import Suite, TaskEnv, TaskSpec, StepResult, Expert
-from evalkit.errors import UnknownNameError
+from evalkit.errors import EvalkitError, UnknownNameError
 
-_SUITES: dict[str, str] = {
-    "metaworld": "evalkit.envs.metaworld:MetaWorldSuite",
-    "franka_kitchen": "evalkit.envs.franka_kitchen:FrankaKitchenSuite",
-    "dmc": "evalkit.envs.dmc:DMCSuite",
-    "adroit": "evalkit.envs.adroit:AdroitSuite",
-    "trifinger": "evalkit.envs.trifinger:TriFingerSuite",
-}
-_LOADED: dict[str, type[Suite]] = {}
+log = logging.getLogger(__name__)
+
+ENTRY_POINT_GROUP = "evalkit.suites"
+"""The entry-point group plug-in packages register suites in."""
+
+BUILTIN_MODULES = (
+    "evalkit.envs.metaworld",
+    "evalkit.envs.franka_kitchen",
+    "evalkit.envs.dmc",
+    "evalkit.envs.adroit",
+    "evalkit.envs.trifinger",
+)
+"""The modules of evalkit's own suites (importing one registers its suite)."""
+
+_REGISTRY: dict[str, type[Suite]] = {}
+_loaded = False
 
 
-def _all_specs() -> dict[str, str]:
-    specs = dict(_SUITES)
-    for ep in entry_points(group="evalkit.suites"):
-        specs.setdefault(ep.name, ep.value)
-    return specs
+def register_suite(cls: type[Suite] | None = None, *, name: str | None = None) -> Callable | type[Suite]:
+    """Register a :class:`Suite` subclass under ``name`` (default: its ``name`` attribute).
+
+    Example:
+        >>> @register_suite
+        ... class MySuite(Suite):
+        ...     name = "my_suite"
+        ...     ...  # doctest: +SKIP
+    """
+
+    def deco(suite_cls: type[Suite]) -> type[Suite]:
+        if not (isinstance(suite_cls, type) and issubclass(suite_cls, Suite)):
+            raise EvalkitError(f"register_suite: {suite_cls!r} is not a subclass of evalkit.envs.Suite")
+        key = name or getattr(suite_cls, "name", None)
+        if not key:
+            raise EvalkitError(f"register_suite: {suite_cls.__qualname__} has no name")
+        known = _REGISTRY.get(key)
+        if known is not None and (known.__module__, known.__qualname__) != (suite_cls.__module__, suite_cls.__qualname__):
+            raise EvalkitError(f"suite '{key}' registered twice: by {known.__module__} and {suite_cls.__module__}")
+        _REGISTRY[key] = suite_cls
+        return suite_cls
+
+    return deco(cls) if cls is not None else deco
+
+
+def _load() -> None:
+    """Import the built-in suites' modules and every ``evalkit.suites`` entry point, once."""
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for module in BUILTIN_MODULES:
+        importlib.import_module(module)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        module, _, attr = ep.value.partition(":")
+        try:
+            mod = importlib.import_module(module.strip())
+            if attr and ep.name not in _REGISTRY:  # ``module:Class`` naming an undecorated class
+                register_suite(getattr(mod, attr.strip()), name=ep.name)
+        except Exception as exc:  # a broken plug-in must not break evalkit
+            log.warning("suite plug-in %s (%s) failed to load: %s", ep.name, ep.value, exc)
 
 
 def list_suites() -> list[str]:
-    """Names of all registered suites."""
-    return sorted(_all_specs())
+    """Names of all registered suites, built-in and plug-in."""
+    _load()
+    return sorted(_REGISTRY)
 
 
 def get_suite_class(name: str) -> type[Suite]:
-    """The suite class registered as ``name`` (imports its module, not its simulator)."""
-    specs = _all_specs()
-    if name not in specs:
-        raise UnknownNameError("suite", name, sorted(specs))
-    if name not in _LOADED:
-        module, _, cls = specs[name].partition(":")
-        _LOADED[name] = getattr(importlib.import_module(module), cls)
-    return _LOADED[name]
+    """The suite class registered as ``name`` (its module is imported, not its simulator)."""
+    _load()
+    if name not in _REGISTRY:
+        raise UnknownNameError("suite", name, sorted(_REGISTRY))
+    return _REGISTRY[name]
 
 
 def make_suite(name: str) -> Suite:
@@ -51,4 +102,5 @@ def make_suite(name: str) -> Suite:
     return get_suite_class(name)()
 
 
-__all__ = ["Suite", "TaskEnv", "TaskSpec", "StepResult", "Expert", "list_suites", "get_suite_class", "make_suite"]
+__all__ = ["Suite", "TaskEnv", "TaskSpec", "StepResult", "Expert", "ENTRY_POINT_GROUP", "register_suite",
+           "list_suites", "get_suite_class", "make_suite"]

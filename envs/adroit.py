@@ -67,6 +67,7 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
+from evalkit.envs import register_suite
 from evalkit.envs.base import Expert, StepResult, Suite, TaskSpec
 from evalkit.envs.mujoco_state import MujocoTaskEnv, forward_keeping_warmstart, prepare_env, state_size
 from evalkit.errors import EvalkitError
@@ -474,6 +475,7 @@ def load_cortexbench_demos(root: Path, task: str, camera: str) -> Any:
 
 
 # --- suite ---------------------------------------------------------------------------------
+@register_suite
 class AdroitSuite(Suite):
     """CortexBench's Adroit tasks (pen, relocate) on Gymnasium-Robotics' Adroit models."""
 
@@ -488,6 +490,15 @@ class AdroitSuite(Suite):
     metrics: ClassVar[tuple[str, ...]] = ("success", "goal_steps")
     requires: ClassVar[tuple[str, ...]] = ("gymnasium_robotics",)
     packages: ClassVar[tuple[str, ...]] = ("gymnasium-robotics", "mujoco")
+    policy: ClassVar[str] = "cortexbench"  # BatchNorm1d + MLP (256, 256, 256) ReLU, 3-frame flare history
+    protocols: ClassVar[dict[str, dict[str, Any]]] = {
+        # eai-vc Adroit_BC_config.yaml: 100 demos, 100 epochs, evaluations every 5 with 25 episodes. The
+        # seeds are the generic paper protocol's five (RSP's Adroit script runs seeds 1-5, whose episodes
+        # seed + j overlap: 24 of 25 shared between consecutive seeds; see docs/protocols.md)
+        "paper": {"demos": 100, "eval": {"episodes": 25}},
+        # CPU minutes: 5 demos, 5 episodes, 20 epochs (evaluations at 11 and 20)
+        "quick": {"demos": 5, "eval": {"episodes": 5}},
+    }
 
     def benchmark_tag(self) -> str:
         """E.g. ``adroit-mjenvs0-gymrobotics1.4.2-v1assets-mujoco3.3.0``.

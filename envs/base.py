@@ -17,6 +17,7 @@ import importlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from importlib.metadata import PackageNotFoundError, version
+from collections.abc import Mapping
 from typing import Any, ClassVar, Protocol, Sequence
 
 import numpy as np
@@ -193,8 +194,9 @@ class Suite(abc.ABC):
     protocol_cameras: ClassVar[tuple[str, ...]] = ()
     """The cameras a run without ``camera=`` evaluates, one record each (the original
     protocol's, e.g. Franka Kitchen's left and right); empty: the default camera only."""
-    extra: ClassVar[str]
-    """The pip extra that installs the simulator: ``pip install 'evalkit[<extra>]'``."""
+    extra: ClassVar[str] = ""
+    """The pip extra that installs the simulator: ``pip install 'evalkit[<extra>]'`` (empty: the
+    suite's own package brings it, as a plug-in suite's does)."""
     metrics: ClassVar[tuple[str, ...]]
     """Episode metrics this suite reports; the first is the primary one (what tables show, and
     what selects the "highest" evaluation)."""
@@ -203,6 +205,15 @@ class Suite(abc.ABC):
     import_notices: ClassVar[tuple[str, ...]] = ()
     """Keys of ``farama_notifications`` entries (notices printed when a simulator package is
     imported) that concern only this suite: commands that run none of its tasks drop them."""
+    policy: ClassVar[str] = "cortexbench"
+    """The policy ``policy=auto`` selects for this suite (a name of the ``policy`` config group)."""
+    protocols: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
+    """The suite's own values for each protocol, in :class:`evalkit.config.ProtocolConfig`'s
+    fields (nested: ``{"paper": {"demos": 100, "eval": {"episodes": 10}}}``): they override the
+    generic protocol (``protocol=<name>``); a ``tasks`` section maps a task to values merged over
+    the suite's (where an original protocol differs per task), and ``protocol.*`` arguments win
+    over both. Resolution checks them against ``ProtocolConfig`` (an unknown field or a wrong
+    type is an error naming it). The command line shows them as ``suite.protocols.<name>.*``."""
 
     # --- names -------------------------------------------------------------------------
     def check_task(self, task: str) -> str:

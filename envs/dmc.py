@@ -61,6 +61,7 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
+from evalkit.envs import register_suite
 from evalkit.envs.base import Expert, StepResult, Suite, TaskEnv, TaskSpec
 from evalkit.envs.mujoco_state import LazyRenderer, forward_keeping_warmstart, prepare_env, read_state, write_state
 from evalkit.errors import EvalkitError
@@ -195,6 +196,7 @@ class DMCTaskEnv(TaskEnv):
         self._frames.close()
 
 
+@register_suite
 class DMCSuite(Suite):
     """dm_control's suite: CortexBench's five DMC tasks, camera 0, score = return / 10."""
 
@@ -206,6 +208,14 @@ class DMCSuite(Suite):
     metrics: ClassVar[tuple[str, ...]] = ("score", "return")
     requires: ClassVar[tuple[str, ...]] = ("dm_control.suite",)
     packages: ClassVar[tuple[str, ...]] = ("dm-control", "mujoco")
+    policy: ClassVar[str] = "cortexbench"  # BatchNorm1d + MLP (256, 256, 256) ReLU, 3-frame flare history
+    protocols: ClassVar[dict[str, dict[str, Any]]] = {
+        # eai-vc DMC_BC_config.yaml: 100 demos, 100 epochs, evaluations every 5 with 10 episodes; the seeds
+        # are the generic paper protocol's five (RSP's DMC script's run seeds)
+        "paper": {"demos": 100, "eval": {"episodes": 10}},
+        # CPU minutes: 3 demos and 3 episodes of 1000 steps, 10 epochs (evaluations at 6 and 10)
+        "quick": {"demos": 3, "train": {"length": 10, "eval_every": 5}, "eval": {"episodes": 3}},
+    }
 
     def benchmark_tag(self) -> str:
         """E.g. ``dmc-dmcontrol1.0.28-mujoco3.3.0-repeat1-len1000``.

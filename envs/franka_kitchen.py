@@ -79,6 +79,7 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
+from evalkit.envs import register_suite
 from evalkit.envs.base import Expert, StepResult, Suite, TaskSpec
 from evalkit.envs.mujoco_state import MujocoTaskEnv, forward_keeping_warmstart, prepare_env
 from evalkit.errors import EvalkitError
@@ -344,6 +345,7 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
     # state (get_state, set_state), render and close: MujocoTaskEnv's
 
 
+@register_suite
 class FrankaKitchenSuite(Suite):
     """R3M's five Franka Kitchen tasks on the Gymnasium-Robotics kitchen model."""
 
@@ -356,6 +358,34 @@ class FrankaKitchenSuite(Suite):
     metrics: ClassVar[tuple[str, ...]] = ("success", "solved_steps")
     requires: ClassVar[tuple[str, ...]] = ("gymnasium_robotics",)
     packages: ClassVar[tuple[str, ...]] = ("gymnasium-robotics", "mujoco")
+    policy: ClassVar[str] = "r3m"  # R3M's FCNetwork: BatchNorm1d + MLP (256, 256) tanh, last Linear x1e-2
+    protocols: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper": {  # R3M evaluation/r3meval: 20,000 steps, batch 32, Adam 1e-3, 50 rollouts per 1,000 steps
+            "demos": 25,
+            "seeds": [0, 1000, 2000, 3000],  # the ToBo paper's 4 seeds, spaced so that no two share an episode
+            "train": {
+                "unit": "step",
+                "length": 20000,  # whole epochs until the step count passes 20,000 (20,007 with 25 demos)
+                "batch_size": 32,
+                "optimizer": "adam",
+                "lr": 1.0e-3,
+                "sampling": "replacement",  # BC.fit: int(N / 32) minibatches an epoch, np.random.choice(N, size=32)
+                "eval_every": 1000,  # after the epoch that reaches or crosses each multiple of 1,000 steps
+                "eval_offset": 0,
+            },
+            "eval": {
+                "episodes": 50,
+                "seed_mode": "epoch",  # base seed = seed + the 0-based epoch just trained; episode j: base + j
+            },
+        },
+        "quick": {
+            "demos": 5,
+            "seeds": [0, 1000, 2000],
+            "train": {"unit": "step", "length": 300, "batch_size": 32, "sampling": "replacement", "eval_every": 150,
+                      "eval_offset": 0},
+            "eval": {"episodes": 5, "seed_mode": "epoch"},
+        },
+    }
 
     def benchmark_tag(self) -> str:
         """E.g. ``kitchen-r3m5v3-gymrobotics1.4.2-assets-mujoco3.3.0``.

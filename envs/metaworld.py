@@ -47,6 +47,7 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
+from evalkit.envs import register_suite
 from evalkit.envs.base import Expert, StepResult, Suite, TaskSpec
 from evalkit.envs.mujoco_state import LazyRenderer, MujocoTaskEnv, forward_keeping_warmstart, prepare_env
 from evalkit.errors import EvalkitError
@@ -231,6 +232,7 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
             self._env.close()
 
 
+@register_suite
 class MetaWorldSuite(Suite):
     """MetaWorld v3: the five CortexBench tasks, scripted experts, CortexBench's camera."""
 
@@ -257,6 +259,11 @@ class MetaWorldSuite(Suite):
     metrics: ClassVar[tuple[str, ...]] = ("success", "success_any")
     requires: ClassVar[tuple[str, ...]] = ("metaworld",)
     packages: ClassVar[tuple[str, ...]] = ("metaworld", "mujoco")
+    policy: ClassVar[str] = "cortexbench"  # BatchNorm1d + MLP (256, 256, 256) ReLU, 3-frame flare history
+    protocols: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper": {"demos": 25, "eval": {"episodes": 25}},
+        "quick": {"demos": 5, "eval": {"episodes": 5}},
+    }
 
     def benchmark_tag(self) -> str:
         """E.g. ``metaworld3.1.1-mujoco3.3.0``."""

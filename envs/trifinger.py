@@ -66,6 +66,7 @@ from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
+from evalkit.envs import register_suite
 from evalkit.envs.base import Expert, StepResult, Suite, TaskEnv, TaskSpec
 from evalkit.errors import EvalkitError, MissingExtraError
 from evalkit.render import RenderSettings
@@ -409,6 +410,7 @@ class TriFingerTaskEnv(TaskEnv):
             self._finger = None
 
 
+@register_suite
 class TriFingerSuite(Suite):
     """CortexBench's TriFinger tasks on trifinger_simulation (pybullet), scripted experts."""
 
@@ -420,6 +422,35 @@ class TriFingerSuite(Suite):
     metrics: ClassVar[tuple[str, ...]] = ("scaled_success", "distance_cm")
     lower_is_better: ClassVar[tuple[str, ...]] = ("distance_cm",)
     packages: ClassVar[tuple[str, ...]] = ("trifinger-simulation", "pybullet")
+    policy: ClassVar[str] = "trifinger"  # MLP (2000, 2000) ReLU, no batch norm, the embedding fed straight in
+    protocols: ClassVar[dict[str, dict[str, Any]]] = {
+        "paper": {  # trifinger_vc bc_default.yaml + task/reach_cube.yaml, as RSP's run_train.sh calls it
+            "demos": 100,  # the 100 train demos; evaluation: 25 episodes (CortexBench: the 25 test demos)
+            "render_size": 270,  # the cameras' image size; vit_transforms: Resize(256, bicubic) + CenterCrop(224)
+            "interpolation": "bicubic",
+            "train": {
+                "unit": "epoch",
+                "length": 100,  # reach_cube: n_outer_iter 100, rollouts every 5 epochs ...
+                "eval_every": 5,
+                "eval_offset": 0,  # `(outer_i + 1) % 5 == 0`: after 5, 10, ..., 100 epochs
+                "eval_at_start": True,  # ... and one before training, which counts in the maximum
+                "batch_size": 32,
+                "optimizer": "adamw",
+                "lr": 1.0e-4,
+                "weight_decay": 0.0,
+                "sampling": "shuffle",
+            },
+            "eval": {"episodes": 25, "seed_mode": "same"},
+            # trifinger_vc task/move_cube.yaml: 1000 epochs, rollouts every 25
+            "tasks": {"move_cube": {"train": {"length": 1000, "eval_every": 25}}},
+        },
+        "quick": {
+            "demos": 10,
+            "train": {"unit": "epoch", "length": 100, "eval_every": 50, "eval_offset": 0, "eval_at_start": True,
+                      "batch_size": 32, "optimizer": "adamw", "lr": 1.0e-4, "weight_decay": 0.0},
+            "eval": {"episodes": 5, "seed_mode": "same"},
+        },
+    }
     uses_gl: ClassVar[bool] = False  # pybullet's CPU TinyRenderer: no EGL/OSMesa needed
 
     def check_available(self) -> None:

@@ -16,14 +16,13 @@ import sys
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Iterable, Mapping
 
+from evalkit.arguments import BACKBONE_FIELDS
 from evalkit.errors import EvalkitError, UnknownNameError
 
 log = logging.getLogger(__name__)
 
-BACKBONE_FIELDS = ("weights", "precision", "pool", "resize", "input_size", "crop", "interpolation", "batch_size",
-                   "which")  # which: the DINO training checkpoint entry (teacher | student)
 
 
 def evaluate(backbone: str | Mapping[str, Any], suite: str, task: str | None = None,
@@ -52,7 +51,7 @@ def evaluate(backbone: str | Mapping[str, Any], suite: str, task: str | None = N
         EvalkitError: a misspelt key, a value out of range, an unknown name (one line, before
             any work), or a cell that failed.
     """
-    from evalkit.cli import check_keys, check_values, compose_config, prevalidate
+    from evalkit.arguments import check_keys, check_values, compose_config, prevalidate
 
     args = [*_group("backbone", backbone, None), f"suite={suite}", *_group("protocol", protocol, "quick"),
             *([f"task={task}"] if task else []), *_flatten(settings), *overrides]
@@ -142,7 +141,7 @@ def cell_spec(cfg: Any, explicit: list[str], plan: RunPlan, task: str, camera: s
     from evalkit.config import resolve_protocol
     from evalkit.runner import CellSpec
 
-    # a suite's config may set task-specific values (protocols.<name>.tasks.<task>)
+    # a suite may set task-specific values (protocols.<name>.tasks.<task>)
     task_protocol = resolve_protocol(cfg.protocol, cfg.suite, explicit, task=task)
     return CellSpec(suite=plan.suite, task=task, camera=camera, backbone=plan.backbone, protocol=task_protocol,
                     reference_protocol=_paper_protocol(cfg.suite, task), policy=plan.policy,
@@ -158,7 +157,7 @@ def run_config(cfg: Any, explicit: list[str], echo: bool = True) -> list[dict[st
     """Run every cell of a composed ``run`` config: one record per task and camera.
 
     Args:
-        cfg: The composed config (Hydra's job config, or :func:`evalkit.cli.compose_config`).
+        cfg: The composed config (Hydra's job config, or :func:`evalkit.arguments.compose_config`).
         explicit: The user's ``protocol.<key>=`` overrides relative to the protocol node
             (``demos=5``); they win over the suite's and the task's protocol sections.
         echo: Print one line per cell (the command line's output).
@@ -283,7 +282,7 @@ def validate_run(cfg: Any, explicit: list[str] | None = None, task: str | None =
 
     validate(cfg)
     tasks = [task] if task else [cfg.task] if cfg.get("task") else list(get_suite_class(cfg.suite.name).tasks)
-    for t in tasks:  # a suite's config may set task-specific values (protocols.<name>.tasks.<task>)
+    for t in tasks:  # a suite may set task-specific values (protocols.<name>.tasks.<task>)
         validate(protocol=resolve_protocol(cfg.protocol, cfg.suite, explicit, task=t))
     protocol = resolve_protocol(cfg.protocol, cfg.suite, explicit)
     validate(protocol=protocol)
@@ -291,7 +290,7 @@ def validate_run(cfg: Any, explicit: list[str] | None = None, task: str | None =
 
 
 def resolve_policy(cfg: Any) -> tuple[str, Any]:
-    """The policy group's choice; ``auto`` takes the policy the suite config names."""
+    """The policy group's choice; ``auto`` takes the policy the suite names (``Suite.policy``)."""
     from omegaconf import OmegaConf
 
     from evalkit.config import policy_config

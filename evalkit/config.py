@@ -2,7 +2,8 @@
 
 The YAML files under ``evalkit/conf`` are data; these dataclasses say what each field is
 and validate a composed config (unknown keys and wrong types are errors). A protocol is
-resolved per suite: the suite config's ``protocols.<name>`` section overrides the generic
+resolved per suite: the suite's ``protocols[<name>]`` values (:attr:`evalkit.envs.Suite.protocols`,
+``suite.protocols.<name>`` in the composed config) override the generic
 protocol file, and the result is what a run record stores.
 """
 

@@ -23,9 +23,8 @@ class MissingExtraError(EvalkitError, ImportError):
 
     def __init__(self, suite: str, extra: str, cause: BaseException | None = None):
         detail = f" ({cause})" if cause else ""
-        super().__init__(
-            f"suite '{suite}' needs its simulator{detail}: pip install 'evalkit[{extra}]'"
-        )
+        fix = f"pip install 'evalkit[{extra}]'" if extra else "install the package that provides the suite"
+        super().__init__(f"suite '{suite}' needs its simulator{detail}: {fix}")
 
 
 class GLBackendError(EvalkitError, RuntimeError):

@@ -9,7 +9,7 @@ naming it and its process; a worker killed mid-cell (OOM killer, ``kill -9``, a 
 that file, and :func:`report_unfinished` names the cell when the sweep fails.
 
 ``seeds=protocol`` expands, before Hydra starts, into ``seed=<the protocol's seeds>``: the
-``seeds`` list of the suite config's ``protocols.<name>`` section, else of the protocol
+``seeds`` of the suite's ``protocols[<name>]`` values, else of the protocol
 file (``conf/protocol/paper.yaml``: five seeds, CortexBench's count). When a sweep spans
 suites whose protocols ask for different seeds, the union is swept and each job skips a
 seed its own protocol does not list (:func:`seed_skipped`).

@@ -63,7 +63,7 @@ def test_misspelt_keys_are_one_line_usage_errors(tmp_path, arg, message):
 
 
 def test_valid_keys_pass_the_key_check():
-    from evalkit.cli import check_keys
+    from evalkit.arguments import check_keys
 
     check_keys(["backbone=tobo", "backbone.weights=x", "protocol.eval.episodes=3", "+hydra.job.name=x",
                 "hydra/launcher=basic", "suite=franka_kitchen", "suite.protocols.paper.demos=3", "~seeds",
@@ -115,7 +115,8 @@ def test_validate_is_the_python_api_of_the_same_rules():
 
 def test_run_validates_the_composed_config_and_every_task_protocol(tmp_path, monkeypatch):
     """What the pre-Hydra check cannot see (a sweep function, a suite's section) is checked once composed."""
-    from evalkit.cli import compose_config, validate_run
+    from evalkit.api import validate_run
+    from evalkit.arguments import compose_config
 
     monkeypatch.setenv("EVALKIT_HOME", str(tmp_path / "home"))
     cfg = compose_config(["backbone=tiny_test", "suite=metaworld", "protocol=quick", "seed=abc"])
@@ -163,7 +164,7 @@ def test_results_dir_that_is_a_file_is_refused_before_any_work(tmp_path):
 
 @pytest.mark.parametrize("what", ["results_dir", "EVALKIT_HOME"])
 def test_check_folders_refuses_a_file(tmp_path, monkeypatch, what):
-    from evalkit.cli import check_folders
+    from evalkit.api import check_folders
 
     blocker = tmp_path / "file"
     blocker.write_text("x")
@@ -177,7 +178,7 @@ def test_check_folders_refuses_a_file(tmp_path, monkeypatch, what):
 
 @pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root writes into read-only folders")
 def test_read_only_results_dir_is_refused_and_read_only_cache_is_allowed(tmp_path, monkeypatch, capsys):
-    from evalkit.cli import check_folders
+    from evalkit.api import check_folders
 
     ro = tmp_path / "ro"
     ro.mkdir()
@@ -244,7 +245,7 @@ def test_adroit_notice_is_not_printed_without_adroit():
     pytest.importorskip("farama_notifications")
     if __import__("importlib.util").util.find_spec("gymnasium_robotics") is None:
         pytest.skip("gymnasium-robotics not installed")
-    code = "import sys; from evalkit.cli import quiet_unused_notices; quiet_unused_notices([sys.argv[1]]); " \
+    code = "import sys; from evalkit.api import quiet_unused_notices; quiet_unused_notices([sys.argv[1]]); " \
            "import gymnasium_robotics"
     for suite, shown in (("franka_kitchen", False), ("adroit", None)):
         out = subprocess.run([sys.executable, "-c", code, suite], capture_output=True, text=True, timeout=300)
@@ -256,7 +257,7 @@ def test_adroit_notice_is_not_printed_without_adroit():
 # --- check: the install self-test ----------------------------------------------------------------------
 
 def test_check_reports_each_check_and_fails_naming_it(monkeypatch, capsys):
-    import evalkit.cli as cli
+    import evalkit.selfcheck as cli
 
     monkeypatch.setattr(cli, "_check_gl", lambda backend: (_ for _ in ()).throw(EvalkitError("no GL here")))
     monkeypatch.setattr(cli, "_check_backbone", lambda: "embeds")

@@ -29,7 +29,9 @@ def test_user_overrides_win_over_the_task_section():
 
 
 def test_trifinger_move_cube_trains_1000_epochs_in_paper():
-    suite = OmegaConf.load(CONF / "suite" / "trifinger.yaml")
+    from evalkit.arguments import suite_node
+
+    suite = OmegaConf.create(suite_node("trifinger"))
     paper = OmegaConf.load(CONF / "protocol" / "paper.yaml")
     assert resolve_protocol(paper, suite, task="reach_cube").train.length == 100
     move = resolve_protocol(paper, suite, task="move_cube")
@@ -58,10 +60,11 @@ def _suite_cases():
 
 def _protocol_episode_seeds(suite_name: str, protocol_name: str) -> dict[int, set[int]]:
     """For every seed of the protocol's seed list, the episode seeds of all its evaluations (all tasks)."""
+    from evalkit.arguments import suite_node
     from evalkit.envs import get_suite_class
     from evalkit.sweep import protocol_seeds
 
-    suite_cfg = OmegaConf.load(CONF / "suite" / f"{suite_name}.yaml")
+    suite_cfg = OmegaConf.create(suite_node(suite_name))  # the suite's own protocol data
     proto_cfg = OmegaConf.load(CONF / "protocol" / f"{protocol_name}.yaml")
     suite = get_suite_class(suite_name)()
     out: dict[int, set[int]] = {}
@@ -90,3 +93,23 @@ def test_no_two_seeds_of_a_protocol_share_an_evaluation_episode(suite_name, prot
             shared = per_seed[a] & per_seed[b]
             assert not shared, f"{suite_name} {protocol_name}: seeds {a} and {b} share episodes {sorted(shared)[:5]}"
         assert max(per_seed[a]) < DEMO_SEED_BASE  # never a demonstration's start
+
+
+def test_every_suite_protocol_section_is_valid_protocol_data():
+    """Each registered suite's values for each protocol (and each task section) resolve against
+    ProtocolConfig; a field that is not one (a typo in a suite's data) is refused by name."""
+    from evalkit.arguments import suite_node
+    from evalkit.envs import get_suite_class, list_suites
+    from evalkit.errors import EvalkitError
+
+    for name in list_suites():
+        node = suite_node(name)
+        assert set(node["protocols"]) >= {"paper", "quick"}, name
+        for protocol in node["protocols"]:
+            generic = OmegaConf.load(CONF / "protocol" / f"{protocol}.yaml")
+            for task in get_suite_class(name).tasks:
+                resolved = resolve_protocol(generic, node, task=task)
+                assert resolved.name == protocol
+    bad = {"name": "s", "protocols": {"paper": {"demoz": 3}}}
+    with pytest.raises(EvalkitError, match="demoz"):
+        resolve_protocol(OmegaConf.load(CONF / "protocol" / "paper.yaml"), bad)

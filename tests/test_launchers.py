@@ -20,9 +20,9 @@ from sweep_helpers import SHRUNK, env_for, evalkit_cmd, load, records, run_evalk
 def _compose(overrides: list[str]):
     from hydra import compose, initialize_config_module
 
-    from evalkit.cli import _register_configs
+    from evalkit.arguments import register_configs
 
-    _register_configs()
+    register_configs()
     with initialize_config_module(config_module="evalkit.conf", version_base="1.3"):
         return compose(config_name="config", overrides=overrides, return_hydra_config=True)
 

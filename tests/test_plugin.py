@@ -1,61 +1,28 @@
 """A separately installed package becomes a backbone, with no edit to evalkit.
 
 The example package ``examples/evalkit-example-backbone`` is built and installed for real
-(``pip install --no-deps --no-build-isolation --no-index --target <tmp>``: offline, from
-a copy, so no build files land in the repository) into a temporary directory that only
-the subprocesses below have on their path. Each subprocess starts with a fresh registry,
-which finds the plug-in through its ``evalkit.backbones`` entry point; nothing patches
-the registry.
+(:func:`plugin_helpers.install_example`) into a temporary directory that only the subprocesses
+below have on their path. Each subprocess starts with a fresh registry, which finds the
+plug-in through its ``evalkit.backbones`` entry point; nothing patches the registry.
 """
 
 from __future__ import annotations
 
-import os
-import shutil
-import subprocess
-import sys
 from importlib.metadata import PackageNotFoundError, distributions, version
 from pathlib import Path
 
 import pytest
 
 import evalkit
+from plugin_helpers import install_example, run
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "evalkit-example-backbone"
 NAME = "example_resnet18"
-TIMEOUT_S = 300
 
 
 @pytest.fixture(scope="module")
 def plugin(tmp_path_factory) -> dict[str, Path]:
     """The example package installed into a temporary ``site`` directory."""
-    root = tmp_path_factory.mktemp("plugin")
-    src = root / "src"
-    shutil.copytree(EXAMPLE, src, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
-    site = root / "site"
-    env = {**os.environ, "PIP_DISABLE_PIP_VERSION_CHECK": "1", "PIP_NO_INPUT": "1"}
-    proc = subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index",
-         "--quiet", "--target", str(site), str(src)],
-        capture_output=True, text=True, env=env, timeout=TIMEOUT_S,
-    )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return {"root": root, "src": src, "site": site}
-
-
-def plugin_env(plugin: dict[str, Path]) -> dict[str, str]:
-    """The environment of a process that has the plug-in installed; empty, offline data root."""
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    env.update(PYTHONPATH=str(plugin["site"]), EVALKIT_HOME=str(plugin["root"] / "home"), EVALKIT_OFFLINE="1",
-               PYTHONDONTWRITEBYTECODE="1")
-    return env
-
-
-def run(args: list[str], plugin: dict[str, Path], cwd: Path | None = None) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, *args], capture_output=True, text=True, env=plugin_env(plugin),
-                          cwd=cwd or plugin["root"], timeout=TIMEOUT_S)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return proc
+    return install_example("evalkit-example-backbone", tmp_path_factory.mktemp("plugin"))
 
 
 def test_the_installed_distribution_declares_the_entry_point(plugin):

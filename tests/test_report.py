@@ -214,7 +214,7 @@ def test_required_seeds_come_from_the_record_not_todays_configs():
 def test_records_carry_the_protocols_seed_list():
     from omegaconf import OmegaConf
 
-    from evalkit.cli import compose_config
+    from evalkit.arguments import compose_config
     from evalkit.config import resolve_protocol
 
     cfg = compose_config(["backbone=tiny_test", "suite=franka_kitchen", "protocol=paper"])

@@ -32,6 +32,7 @@ def test_a_record_of_5fa688f_is_written_again_identically(tmp_path, tmp_path_fac
     assert Path(now["_path"]).stem.endswith("b133b5dadf")  # the cell hash of the fixture's file name
     now = json.loads(Path(now["_path"]).read_text())  # as written
     assert 100 < now["memory"]["peak_rss_mib"] < 64 * 1024  # the run's peak resident memory is recorded
+    assert now["config"]["suite"] == before["config"]["suite"]  # the suite's node, now made from its class
     for key in sorted(set(before) | set(now)):
         if key in VARIES:
             continue

@@ -23,9 +23,9 @@ def _seed_arg(argv: list[str]) -> str:
 
 
 def test_seeds_protocol_expands_to_the_protocols_list():
-    from evalkit.cli import _register_configs
+    from evalkit.arguments import register_configs
 
-    _register_configs()
+    register_configs()
     argv = expand_seeds(["backbone=tiny_test", "protocol=paper", "seeds=protocol"])
     assert argv[0] == "-m" and _seed_arg(argv) == "seed=12345,23451,34512,45123,51234"  # CortexBench: RSP's 5
     assert "seeds=protocol" in argv  # kept: each job checks its own protocol's list

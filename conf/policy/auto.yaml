@@ -1,2 +1,2 @@
-# The policy the suite's paper protocol uses (the suite config's `policy` key).
+# The policy the suite names (its class's `policy`; `suite.policy` in the composed config).
 name: auto

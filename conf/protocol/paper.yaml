@@ -1,6 +1,6 @@
 # The original evaluation code's settings. Generic defaults below follow CortexBench's
 # MuJoCo suites (eai-vc cortexbench/mujoco_vc/visual_imitation, train_loop.py and mjrl);
-# each suite config's `protocols.paper` section holds that suite's own values (demos,
+# each suite's `protocols["paper"]` (in its class; `suite.protocols.paper` here) holds its own values (demos,
 # episodes, ...), which take precedence. docs/protocols.md compares every value with the
 # original code, line by line.
 name: paper
