@@ -278,3 +278,64 @@ def compose_config(overrides: list[str]) -> Any:
     GlobalHydra.instance().clear()
     with initialize_config_module(config_module="evalkit.conf", version_base="1.3"):
         return compose(config_name="config", overrides=overrides)
+
+
+def _holds_list(tp: Any) -> bool:
+    """Whether a field's type is a list (``List[str]``, ``Optional[List[str]]``)."""
+    import typing
+
+    if typing.get_origin(tp) in (list, typing.List):
+        return True
+    return any(_holds_list(a) for a in typing.get_args(tp) if a is not type(None))
+
+
+def parse_key_values(args: Iterable[str], schema: type, command: str) -> Any:
+    """The ``key=value`` arguments of a command that is not a Hydra job (``report``, ``bench``),
+    read with the grammar ``run`` uses: Hydra's override parser, then the values checked against
+    ``schema`` (a dataclass) as OmegaConf checks a structured config.
+
+    So quoting, ``null``, ``true``/``false``, numbers and lists (``[a,b]``) mean what they mean for
+    ``run``; ``a,b`` (a sweep there) is a list here, and a list field given one value holds that
+    value. A value holding ``=`` is quoted, as for ``run``: ``benchmark='cam=top'``.
+
+    Raises:
+        UsageError: an argument that is not ``key=value`` in Hydra's grammar.
+        UnknownKeyError: a key that is not a field of ``schema`` (with the closest one).
+        ValueRangeError: a value of the wrong type for its field.
+    """
+    import dataclasses
+    import typing
+
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import OmegaConf
+
+    from evalkit.errors import ValueRangeError
+
+    hints = typing.get_type_hints(schema)
+    fields = [f.name for f in dataclasses.fields(schema)]
+    parser = OverridesParser.create()
+    data: dict[str, Any] = {}
+    for tok in args:
+        try:
+            (override,) = parser.parse_overrides([tok])
+        except Exception as exc:  # Hydra's grammar error, several lines: say what to do in one
+            hint = " (quote a value that holds '=' or a space: key='a=b')" if tok.count("=") > 1 else ""
+            raise UsageError(f"{command}: cannot read {tok!r} as key=value{hint}; "
+                             f"python -m evalkit {command.split()[0]} --help") from exc
+        key = override.key_or_group
+        if override.package is not None or override.is_delete():
+            raise UsageError(f"{command}: {tok!r}: only key=value here (no ~key or @package)")
+        if key not in fields:
+            raise UnknownKeyError(key, _closest(key, fields), fields)
+        value = list(override.sweep_iterator()) if override.is_sweep_override() else override.value()
+        if _holds_list(hints[key]) and value is not None and not isinstance(value, list):
+            value = [value]
+        data[key] = value
+    try:
+        return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(schema), data))
+    except Exception as exc:  # omegaconf's validation error: its first line names the key and value
+        key = str(getattr(exc, "full_key", "") or "").split(".")[0] or None
+        if key not in data:
+            raise UsageError(f"{command}: {str(exc).splitlines()[0]}") from exc
+        expected = str(hints[key]).replace("typing.", "").replace("<class '", "").replace("'>", "")
+        raise ValueRangeError(key, data[key], f"of type {expected}") from exc

@@ -23,11 +23,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, List, Optional
 
 import numpy as np
 
-from evalkit.errors import EvalkitError, NonFiniteError, UnknownNameError
+from evalkit.errors import EvalkitError, NonFiniteError, UnknownNameError, ValueRangeError
 
 USAGE = """usage: python -m evalkit bench <benchmark> [key=value ...]
 
@@ -39,37 +39,61 @@ benchmarks:
   embed   images/s of a backbone in fp32 and bf16, and their embeddings' cosine similarity:
           [backbone=random_vit_s16] [weights=random|<path>] [images=64] [batch=32] [seed=0]
 
+Values are read as for run (Hydra's grammar): suite=a,b or suite=[a,b] is a list.
+
 examples:
   python -m evalkit bench render suite=franka_kitchen frames=20
   python -m evalkit bench embed backbone=random_vit_s16 images=64
 """
 
-RENDER_KEYS = ("suite", "task", "camera", "frames", "width", "height", "offsamples", "backend", "seed")
-EMBED_KEYS = ("backbone", "weights", "images", "batch", "seed")
 MUJOCO_DEFAULT_OFFSAMPLES = 4
 """``mjVisual.quality.offsamples`` when a model does not set it: MuJoCo's default multisampling."""
 
 
-def _parse(args: list[str], keys: tuple[str, ...]) -> dict[str, str]:
-    opts: dict[str, str] = {}
-    for tok in args:
-        if "=" not in tok:
-            raise EvalkitError(f"bench: expected key=value, got '{tok}'")
-        key, val = tok.split("=", 1)
-        if key not in keys:
-            raise UnknownNameError("bench key", key, keys)
-        opts[key] = val
+@dataclass
+class RenderArgs:
+    """``bench render``'s ``key=value`` arguments (read with ``run``'s grammar)."""
+
+    suite: Optional[List[str]] = None  # None: every MuJoCo-rendered suite whose simulator is installed
+    task: Optional[str] = None
+    camera: Optional[str] = None
+    frames: int = 20
+    width: int = 224
+    height: int = 224
+    offsamples: int = MUJOCO_DEFAULT_OFFSAMPLES  # of the MuJoCo-defaults variant
+    backend: str = "egl"
+    seed: int = 0
+
+
+@dataclass
+class EmbedArgs:
+    """``bench embed``'s ``key=value`` arguments (read with ``run``'s grammar)."""
+
+    backbone: str = "random_vit_s16"
+    weights: str = "random"
+    images: int = 64
+    batch: int = 32
+    seed: int = 0
+
+
+def parse(benchmark: str, args: list[str]) -> RenderArgs | EmbedArgs:
+    """The arguments of ``bench <benchmark>``, typed and range-checked.
+
+    Raises:
+        UnknownNameError: an unknown benchmark. UnknownKeyError / ValueRangeError / UsageError: a bad argument.
+    """
+    from evalkit.arguments import parse_key_values
+
+    schemas = {"render": RenderArgs, "embed": EmbedArgs}
+    if benchmark not in schemas:
+        raise UnknownNameError("benchmark", benchmark, tuple(schemas))
+    opts = parse_key_values(args, schemas[benchmark], f"bench {benchmark}")
+    minimum = {"frames": 1, "width": 1, "height": 1, "offsamples": 0, "images": 1, "batch": 1, "seed": 0}
+    for key, low in minimum.items():
+        value = getattr(opts, key, None)
+        if value is not None and value < low:
+            raise ValueRangeError(key, value, f"an integer >= {low}")
     return opts
-
-
-def _int(opts: dict[str, str], key: str, default: int, minimum: int = 0) -> int:
-    try:
-        value = int(opts.get(key, default))
-    except ValueError:
-        raise EvalkitError(f"bench: {key} must be a whole number, got '{opts[key]}'") from None
-    if value < minimum:
-        raise EvalkitError(f"bench: {key} must be at least {minimum}, got {value}")
-    return value
 
 
 @dataclass
@@ -117,21 +141,21 @@ def _measure_render(suite: Any, task: str, camera: str, settings: Any, frames: i
         env.close()
 
 
-def bench_render(opts: dict[str, str]) -> list[str]:
-    """Measure render speed per suite: evalkit's settings against MuJoCo's defaults."""
+def bench_render(args: list[str]) -> list[str]:
+    """Measure render speed per suite: evalkit's settings against MuJoCo's defaults (``args``:
+    :class:`RenderArgs` as ``key=value``)."""
     from evalkit.envs import get_suite_class, list_suites, make_suite
     from evalkit.render import RenderSettings, check_gl
 
-    frames = _int(opts, "frames", 20, minimum=1)
-    width, height = _int(opts, "width", 224, minimum=1), _int(opts, "height", 224, minimum=1)
-    seed = _int(opts, "seed", 0)
-    fast = RenderSettings(width=width, height=height, backend=opts.get("backend", "egl"))
+    opts = parse("render", args)
+    frames, width, height, seed = opts.frames, opts.width, opts.height, opts.seed
+    fast = RenderSettings(width=width, height=height, backend=opts.backend)
     slow = RenderSettings(width=width, height=height, shadows=True, reflections=True,
-                          offsamples=_int(opts, "offsamples", MUJOCO_DEFAULT_OFFSAMPLES), backend=fast.backend)
+                          offsamples=opts.offsamples, backend=fast.backend)
     check_gl(fast)  # selects the GL backend: before anything imports MuJoCo
     gl_suites = [s for s in list_suites() if get_suite_class(s).uses_gl]
-    named = "suite" in opts
-    names = opts["suite"].split(",") if named else gl_suites  # default: every one that can run here
+    named = opts.suite is not None
+    names = [str(n) for n in opts.suite] if named else gl_suites  # default: every one that can run here
     for name in names:
         if name not in gl_suites:
             raise UnknownNameError("MuJoCo-rendered suite", name, gl_suites)
@@ -148,7 +172,7 @@ def bench_render(opts: dict[str, str]) -> list[str]:
         suites.append(suite)
     if not suites:
         raise EvalkitError("bench render: no MuJoCo-rendered suite is installed; " + "; ".join(skipped))
-    if len(suites) > 1 and ("task" in opts or "camera" in opts):
+    if len(suites) > 1 and (opts.task or opts.camera):
         raise EvalkitError("bench render: task= and camera= need a single suite=")
     lines = [f"render benchmark: {frames} frames per variant at {width}x{height}, GL backend {fast.backend}, "
              f"random actions (seed {seed}); frames/s of the render calls and of step + render", "",
@@ -157,8 +181,8 @@ def bench_render(opts: dict[str, str]) -> list[str]:
     ratios = []
     for suite in suites:
         name = suite.name
-        task = suite.check_task(opts["task"]) if "task" in opts else suite.tasks[0]
-        camera = suite.check_camera(opts["camera"]) if "camera" in opts else suite.run_cameras()[0]
+        task = suite.check_task(opts.task) if opts.task else suite.tasks[0]
+        camera = suite.check_camera(opts.camera) if opts.camera else suite.run_cameras()[0]
         pair = [_measure_render(suite, task, camera, s, frames, seed, label)
                 for s, label in ((fast, "evalkit"), (slow, "MuJoCo defaults"))]
         for f in pair:
@@ -174,17 +198,17 @@ def bench_render(opts: dict[str, str]) -> list[str]:
     return lines
 
 
-def bench_embed(opts: dict[str, str]) -> list[str]:
-    """Measure a backbone's speed in fp32 and bf16 on the same images, and how close the two are."""
+def bench_embed(args: list[str]) -> list[str]:
+    """Measure a backbone's speed in fp32 and bf16 on the same images, and how close the two are
+    (``args``: :class:`EmbedArgs` as ``key=value``)."""
     import torch
 
     from evalkit.backbones import create_backbone
     from evalkit.backbones.precision import resolve_precision
 
-    name = opts.get("backbone", "random_vit_s16")
-    n, batch = _int(opts, "images", 64, minimum=1), _int(opts, "batch", 32, minimum=1)
-    seed = _int(opts, "seed", 0)
-    model = create_backbone(name, weights=opts.get("weights", "random"), batch_size=batch)
+    opts = parse("embed", args)
+    name, n, batch, seed = opts.backbone, opts.images, opts.batch, opts.seed
+    model = create_backbone(name, weights=opts.weights, batch_size=batch)
     size = model.preprocessing.input_size
     images = torch.from_numpy(np.random.default_rng(seed).integers(0, 256, (n, 3, size, size), dtype=np.uint8))
     results = {}
@@ -225,12 +249,12 @@ def main(args: list[str]) -> int:
     if not args or args[0] in ("-h", "--help", "help"):
         print(USAGE)
         return 0
-    which, rest = args[0], args[1:]
-    if which == "render":
-        lines = bench_render(_parse(rest, RENDER_KEYS))
-    elif which == "embed":
-        lines = bench_embed(_parse(rest, EMBED_KEYS))
+    benchmark, rest = args[0], args[1:]
+    if benchmark == "render":
+        lines = bench_render(rest)
+    elif benchmark == "embed":
+        lines = bench_embed(rest)
     else:
-        raise UnknownNameError("benchmark", which, ("render", "embed"))
+        raise UnknownNameError("benchmark", benchmark, ("render", "embed"))
     print("\n".join(lines), flush=True)
     return 0

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import re
-import subprocess
-import sys
 
 import pytest
 
@@ -19,8 +17,8 @@ def _rows(lines: list[str]) -> list[list[str]]:
 @pytest.mark.sim
 def test_bench_render_measures_both_settings_on_real_frames(gl_backend):
     pytest.importorskip("metaworld")
-    lines = bench_render({"suite": "metaworld", "task": "hammer", "frames": "2", "width": "32", "height": "32",
-                          "backend": gl_backend})
+    lines = bench_render(["suite=metaworld", "task=hammer", "frames=2", "width=32", "height=32",
+                          f"backend={gl_backend}"])
     header, *rows = _rows(lines)
     assert header[:4] == ["suite", "task", "camera", "settings"]
     assert [r[3] for r in rows] == ["evalkit (32x32-nosh-norefl-ms0)", "MuJoCo defaults (32x32-sh-refl-ms4)"]
@@ -47,14 +45,14 @@ def test_bench_render_without_suite_covers_every_installed_mujoco_suite(gl_backe
             return False
 
     expected = {s for s in list_suites() if get_suite_class(s).uses_gl and installed(s)}
-    lines = bench_render({"frames": "1", "width": "24", "height": "24", "backend": gl_backend})
+    lines = bench_render(["frames=1", "width=24", "height=24", f"backend={gl_backend}"])
     _, *rows = _rows(lines)
     assert {r[0] for r in rows} == expected and len(rows) == 2 * len(expected)
     assert "trifinger" not in {r[0] for r in rows}  # pybullet's renderer: nothing to compare
 
 
 def test_bench_embed_compares_fp32_and_bf16_on_the_same_images():
-    lines = bench_embed({"backbone": "tiny_test", "images": "6", "batch": "4"})
+    lines = bench_embed(["backbone=tiny_test", "images=6", "batch=4"])
     header, *rows = _rows(lines)
     assert header == ["precision", "images/s"] and [r[0] for r in rows] == ["fp32", "bf16"]
     assert all(float(r[1]) > 0 for r in rows)
@@ -85,12 +83,34 @@ def test_precision_auto_is_resolved_by_a_probe_and_recorded():
 @pytest.mark.parametrize("args, words", [
     (["nope"], "unknown benchmark 'nope'"),
     (["render", "suite=trifinger"], "unknown MuJoCo-rendered suite 'trifinger'"),
-    (["render", "frames=x"], "frames must be a whole number"),
-    (["embed", "colour=red"], "unknown bench key 'colour'"),
+    (["render", "frames=x"], "frames must be of type int, got 'x'"),
+    (["render", "frames=0"], "frames must be an integer >= 1, got 0"),
+    (["embed", "colour=red"], "unknown key 'colour'"),
+    (["embed", "batchsize=4"], "unknown key 'batchsize' (did you mean 'batch'?)"),
 ])
-def test_bench_errors_are_one_line(tmp_path, args, words):
-    out = subprocess.run([sys.executable, "-m", "evalkit", "bench", *args], capture_output=True, text=True,
-                         cwd=tmp_path, timeout=300)
-    assert out.returncode == 2
-    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and words in lines[0], out.stderr
+def test_bench_errors_are_one_line(args, words, capsys):
+    from evalkit.cli import main  # in this process: the arguments are checked before any work
+
+    assert main(["bench", *args]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and words in lines[0], lines
+
+
+def test_report_and_bench_read_arguments_with_the_grammar_of_run():
+    """Hydra's override grammar for every command: lists as a,b or [a,b], quoting, null, types."""
+    from evalkit.arguments import check_keys
+    from evalkit.bench import parse
+    from evalkit.errors import UnknownKeyError, UsageError
+    from evalkit.report import parse_args
+
+    assert parse_args(["backbone=a,b"]).backbone == parse_args(["backbone=[a,b]"]).backbone == ["a", "b"]
+    assert parse_args(["benchmark='cam=top'", "confidence=0.9"]).benchmark == ["cam=top"]
+    assert parse_args(["metric=null"]).metric is None and parse_args(["plots=false"]).plots is False
+    render = parse("render", ["suite=[metaworld,dmc]", "frames=3", "task=hammer"])
+    assert (render.suite, render.frames, render.task, render.width) == (["metaworld", "dmc"], 3, "hammer", 224)
+    with pytest.raises(UsageError, match="quote a value that holds '='"):
+        parse_args(["benchmark=cam=top"])
+    # a misspelt key is the same error as run's, with the closest key
+    for call in (lambda: parse_args(["results_dr=x"]), lambda: check_keys(["results_dr=x"])):
+        with pytest.raises(UnknownKeyError, match=r"unknown key 'results_dr' \(did you mean 'results_dir'\?\)"):
+            call()

@@ -305,4 +305,4 @@ def test_bench_embed_refuses_non_finite_embeddings(monkeypatch):
 
     monkeypatch.setattr(evalkit.backbones, "create_backbone", nan_backbone)
     with pytest.raises(NonFiniteError, match=r"tiny_test .*non-finite embeddings in fp32: 4 of 4 images"):
-        bench_embed({"backbone": "tiny_test", "images": "4", "batch": "2"})
+        bench_embed(["backbone=tiny_test", "images=4", "batch=2"])

@@ -167,7 +167,7 @@ def test_filters_and_cli_files(tmp_path, capsys):
     assert "Knob1 on" in out and "57.0 ± 2.0" in out and "light_on" not in out
     files = {p.suffix for p in (tmp_path / "rep").iterdir()}
     assert {".md", ".tex", ".csv", ".png"} <= files
-    with pytest.raises(Exception, match="unknown report option"):
+    with pytest.raises(Exception, match="unknown key 'nope'"):
         parse_args(["nope=1"])
 
 

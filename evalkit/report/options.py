@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, List, Optional
 
 if TYPE_CHECKING:
     from importlib.resources.abc import Traversable
@@ -54,6 +54,9 @@ REPORT_HELP = """usage: python -m evalkit report [key=value ...]
   out=<dir>               where files go (default <results_dir>/report); out=none: stdout only
   plots=true|false        bar plots (PNG, needs matplotlib)
   paper=<dir>             published numbers (default: the copy installed with evalkit)
+
+Values are read as for run (Hydra's grammar): a,b or [a,b] is a list; quote a value that holds
+'=' or a space (benchmark='cam=top').
 """
 
 
@@ -81,57 +84,65 @@ class ReportOptions:
     paper_dir: Path | None = None
 
 
+@dataclass
+class ReportArgs:
+    """The ``key=value`` arguments of ``evalkit report`` as typed on the command line (see
+    :data:`REPORT_HELP`), read with ``run``'s grammar (:func:`evalkit.arguments.parse_key_values`)."""
+
+    results_dir: str = "./results"
+    backbone: Optional[List[str]] = None
+    suite: Optional[List[str]] = None
+    task: Optional[List[str]] = None
+    protocol: Optional[List[str]] = None
+    benchmark: Optional[List[str]] = None
+    metric: Optional[str] = None
+    cameras: str = "mean"
+    map: List[str] = field(default_factory=list)
+    confidence: float = 0.95
+    tables: List[str] = field(default_factory=lambda: ["auto"])
+    format: List[str] = field(default_factory=lambda: ["md", "latex", "csv"])
+    out: Optional[str] = None
+    plots: bool = True
+    paper: Optional[str] = None
+
+
 def parse_args(argv: list[str]) -> ReportOptions:
     """``key=value`` arguments -> :class:`ReportOptions`.
 
     Raises:
-        EvalkitError: for an unknown key or a bad value.
+        EvalkitError: for an unknown key or a bad value (one line).
     """
-    opts = ReportOptions()
-    lists = {"backbone", "suite", "task", "protocol", "benchmark"}
-    for tok in argv:
-        if "=" not in tok:
-            raise EvalkitError(f"report arguments are key=value, got {tok!r} (python -m evalkit report help)")
-        key, val = tok.split("=", 1)
-        key = key.lstrip("+")
-        if key in lists:
-            setattr(opts, key, [v for v in val.split(",") if v])
-        elif key == "results_dir":
-            opts.results_dir = Path(val)
-        elif key == "metric":
-            opts.metric = val or None
-        elif key == "cameras":
-            if val not in CAMERA_MODES:
-                raise EvalkitError(f"unknown cameras '{val}'; choose one of: {', '.join(CAMERA_MODES)}")
-            opts.cameras = val
-        elif key == "map":
-            for pair in filter(None, val.split(",")):
-                if ":" not in pair:
-                    raise EvalkitError(f"map= takes <backbone>:<Method> pairs, got {pair!r}")
-                b, m = pair.split(":", 1)
-                opts.mapping[b] = m
-        elif key == "confidence":
-            opts.confidence = float(val)
-            if not 0 < opts.confidence < 1:
-                raise EvalkitError(f"confidence must lie in (0, 1), got {val}")
-        elif key == "tables":
-            opts.tables = val if val in ("auto", "all", "none") else val.split(",")
-        elif key == "format":
-            fmts = tuple(f for f in val.split(",") if f)
-            bad = [f for f in fmts if f not in ("md", "latex", "csv")]
-            if bad:
-                raise EvalkitError(f"unknown format '{bad[0]}'; choose from: md, latex, csv")
-            opts.formats = fmts
-        elif key == "out":
-            opts.out = None if val in ("none", "null", "") else Path(val)
-            if opts.out is None:
-                opts.formats, opts.plots = (), False
-        elif key == "plots":
-            opts.plots = val.lower() in ("1", "true", "yes", "on")
-        elif key == "paper":
-            opts.paper_dir = Path(val)
-        else:
-            raise EvalkitError(f"unknown report option '{key}' (python -m evalkit report help)")
-    if opts.out is None and not any(t.startswith("out=") for t in argv):
+    from evalkit.arguments import parse_key_values
+
+    a = parse_key_values(argv, ReportArgs, "report")
+    if a.cameras not in CAMERA_MODES:
+        raise EvalkitError(f"unknown cameras '{a.cameras}'; choose one of: {', '.join(CAMERA_MODES)}")
+    mapping = {}
+    for pair in a.map:
+        if ":" not in str(pair):
+            raise EvalkitError(f"map= takes <backbone>:<Method> pairs, got {pair!r}")
+        b, m = str(pair).split(":", 1)
+        mapping[b] = m
+    if not 0 < a.confidence < 1:
+        raise EvalkitError(f"confidence must lie in (0, 1), got {a.confidence}")
+    bad = [f for f in a.format if f not in ("md", "latex", "csv")]
+    if bad:
+        raise EvalkitError(f"unknown format '{bad[0]}'; choose from: md, latex, csv")
+    tables: list[str] | str = a.tables[0] if len(a.tables) == 1 and a.tables[0] in ("auto", "all", "none") \
+        else [str(t) for t in a.tables]
+    given_out = any(tok.lstrip("+").startswith("out=") for tok in argv)
+    no_out = given_out and a.out in (None, "none", "")
+    opts = ReportOptions(
+        results_dir=Path(a.results_dir), backbone=_names(a.backbone), suite=_names(a.suite), task=_names(a.task),
+        protocol=_names(a.protocol), benchmark=_names(a.benchmark), metric=a.metric or None, cameras=a.cameras,
+        mapping=mapping, confidence=float(a.confidence), tables=tables,
+        formats=() if no_out else tuple(str(f) for f in a.format), out=None if no_out else Path(a.out) if a.out else None,
+        plots=False if no_out else bool(a.plots), paper_dir=Path(a.paper) if a.paper else None)
+    if opts.out is None and not no_out:
         opts.out = opts.results_dir / "report"
     return opts
+
+
+def _names(values: list | None) -> list[str] | None:
+    """A filter's names as strings (``seed``-like numbers typed bare stay names); ``None``: no filter."""
+    return None if values is None else [str(v) for v in values if str(v)]
