@@ -57,6 +57,7 @@ through :meth:`AdroitSuite.load_external_demos`.
 
 from __future__ import annotations
 
+import abc
 import copy
 import functools
 import logging
@@ -92,6 +93,7 @@ class AdroitTask:
         proprio_dim: Leading ``qpos`` entries used as proprioception.
         success_steps: An episode succeeds when ``goal_achieved`` holds on more steps than this.
         init_state_keys: Keys of mj_envs' ``init_state_dict`` for this task.
+        proprio_joints: The joints whose angles form the proprioception, in ``qpos`` order.
     """
 
     name: str
@@ -102,20 +104,8 @@ class AdroitTask:
     proprio_dim: int
     success_steps: int
     init_state_keys: tuple[str, ...]
+    proprio_joints: tuple[str, ...]
 
-
-TASKS: dict[str, AdroitTask] = {
-    "pen": AdroitTask("pen", "pen-v0", "adroit_pen.xml", 100, 24, 24, 20, ("qpos", "qvel", "desired_orien")),
-    "relocate": AdroitTask("relocate", "relocate-v0", "adroit_relocate.xml", 200, 30, 30, 25,
-                           ("qpos", "qvel", "obj_pos", "target_pos")),
-}
-
-PEN_DISTANCE = 0.075
-"""Pen: ``goal_achieved`` needs the pen within this distance of ``eps_ball``..."""
-PEN_SIMILARITY = 0.95
-"""...and the cosine between pen and target axes above this."""
-RELOCATE_DISTANCE = 0.1
-"""Relocate: ``goal_achieved`` when the ball is within this distance of the target."""
 
 HAND_JOINTS = ("WRJ1", "WRJ0", "FFJ3", "FFJ2", "FFJ1", "FFJ0", "MFJ3", "MFJ2", "MFJ1", "MFJ0",
                "RFJ3", "RFJ2", "RFJ1", "RFJ0", "LFJ4", "LFJ3", "LFJ2", "LFJ1", "LFJ0",
@@ -124,11 +114,19 @@ HAND_JOINTS = ("WRJ1", "WRJ0", "FFJ3", "FFJ2", "FFJ1", "FFJ0", "MFJ3", "MFJ2", "
 ARM_JOINTS = ("ARTx", "ARTy", "ARTz", "ARRx", "ARRy", "ARRz")
 """Relocate's 6 arm joints (``qpos[0:6]``)."""
 
+TASKS: dict[str, AdroitTask] = {
+    "pen": AdroitTask("pen", "pen-v0", "adroit_pen.xml", 100, 24, 24, 20, ("qpos", "qvel", "desired_orien"),
+                      HAND_JOINTS),
+    "relocate": AdroitTask("relocate", "relocate-v0", "adroit_relocate.xml", 200, 30, 30, 25,
+                           ("qpos", "qvel", "obj_pos", "target_pos"), ARM_JOINTS + HAND_JOINTS),
+}
 
-def proprio_joints(task: str) -> tuple[str, ...]:
-    """Names of the joints whose angles form ``task``'s proprioception, in order."""
-    return (ARM_JOINTS + HAND_JOINTS) if task == "relocate" else HAND_JOINTS
-
+PEN_DISTANCE = 0.075
+"""Pen: ``goal_achieved`` needs the pen within this distance of ``eps_ball``..."""
+PEN_SIMILARITY = 0.95
+"""...and the cosine between pen and target axes above this."""
+RELOCATE_DISTANCE = 0.1
+"""Relocate: ``goal_achieved`` when the ball is within this distance of the target."""
 
 def euler2quat(euler: Sequence[float]) -> np.ndarray:
     """Gymnasium-Robotics' / mj_envs' ``euler2quat`` (static x-y-z Euler angles, ``wxyz``)."""
@@ -169,13 +167,19 @@ def build_model(task: str) -> Any:
 
 
 class AdroitTaskEnv(MujocoTaskEnv):
-    """One Adroit task, deterministic for a reset seed.
+    """What both Adroit tasks share: the model with mj_envs' gains, actions, the state with the
+    per-episode model values, and the start of an episode. :class:`PenEnv` and
+    :class:`RelocateEnv` are the tasks: their reset distribution, the values kept in the model,
+    ``goal_achieved``, the reward, ``done`` and the observation.
 
     Args:
         suite: The suite that made it.
         task: ``pen`` or ``relocate``.
         render: Render settings, or ``None`` for an env that cannot render.
     """
+
+    n_params: ClassVar[int]
+    """Entries of :meth:`model_params` (the per-episode values kept in the model)."""
 
     def __init__(self, suite: "AdroitSuite", task: str, render: RenderSettings | None = None):
         prepare_env(suite, task, render)
@@ -184,12 +188,12 @@ class AdroitTaskEnv(MujocoTaskEnv):
         self._mujoco = mujoco
         model = build_model(task)
         self._setup_mujoco(suite, task, render, model, mujoco.MjData(model))
-        self.info = TASKS[task]
+        self.facts = TASKS[task]
         m = self.model
-        if m.nu != self.info.action_dim:
-            raise EvalkitError(f"adroit {task}: model has {m.nu} actuators, expected {self.info.action_dim}")
+        if m.nu != self.facts.action_dim:
+            raise EvalkitError(f"adroit {task}: model has {m.nu} actuators, expected {self.facts.action_dim}")
         names = [m.joint(i).name for i in range(m.njnt)]
-        expected = list(proprio_joints(task))
+        expected = list(self.facts.proprio_joints)
         if names[:len(expected)] != expected or m.nq != len(expected) + 6:
             raise EvalkitError(f"adroit {task}: unexpected joint layout {names}")
         lo, hi = m.actuator_ctrlrange[:, 0].copy(), m.actuator_ctrlrange[:, 1].copy()
@@ -198,51 +202,60 @@ class AdroitTaskEnv(MujocoTaskEnv):
         self._qpos0 = m.qpos0.copy()
         self.obj_bid = m.body("Object").id
         self.grasp_sid = m.site("S_grasp").id
-        if task == "pen":
-            self.target_bid = m.body("target").id
-            self.eps_ball_sid = m.site("eps_ball").id
-            self.obj_t_sid, self.obj_b_sid = m.site("object_top").id, m.site("object_bottom").id
-            self.tar_t_sid, self.tar_b_sid = m.site("target_top").id, m.site("target_bottom").id
-            self._n_params = 4
-        else:
-            self.target_sid = m.site("target").id
-            self._n_params = 6
+        self._bind()
         self._dt = FRAME_SKIP * float(m.opt.timestep)
         self._physics_size = state_size(m)
         self._seed: int | None = None
-        self.pen_length = 1.0
-        self.tar_length = 1.0
+
+    # --- what each task defines ----------------------------------------------------------
+    @abc.abstractmethod
+    def _bind(self) -> None:
+        """Look up the task's bodies and sites in the model."""
+
+    @abc.abstractmethod
+    def _draw_params(self, rng: np.random.Generator) -> np.ndarray:
+        """The per-episode model values (see :meth:`model_params`), drawn as mj_envs v0 does."""
+
+    @abc.abstractmethod
+    def model_params(self) -> np.ndarray:
+        """The per-episode values stored in the model (``n_params`` entries)."""
+
+    @abc.abstractmethod
+    def _set_model_params(self, params: np.ndarray) -> None:
+        """Write :meth:`model_params` values into the model."""
+
+    def _started_episode(self) -> None:
+        """After the start state's forward pass: anything the task measures once per episode."""
+
+    @abc.abstractmethod
+    def _init_state_params(self, state: dict[str, Any]) -> np.ndarray:
+        """The model values of an mj_envs ``init_state_dict``."""
+
+    @abc.abstractmethod
+    def _init_state_extras(self, params: np.ndarray) -> dict[str, np.ndarray]:
+        """The task's entries of :meth:`init_state_dict` besides ``qpos`` and ``qvel``."""
+
+    @abc.abstractmethod
+    def goal_terms(self) -> dict[str, float]:
+        """The quantities ``goal_achieved`` and the reward are made of, now."""
+
+    @abc.abstractmethod
+    def goal_achieved(self) -> bool:
+        """mj_envs v0's ``goal_achieved`` in the current state."""
+
+    @abc.abstractmethod
+    def _reward_done(self, g: dict[str, float]) -> tuple[float, bool]:
+        """mj_envs v0's dense reward and ``done`` from :meth:`goal_terms`."""
+
+    @abc.abstractmethod
+    def observation(self) -> np.ndarray:
+        """mj_envs v0's observation."""
 
     # --- episode -------------------------------------------------------------------------
     @property
     def dt(self) -> float:
         """Simulated seconds per step (0.01)."""
         return self._dt
-
-    def _draw_params(self, rng: np.random.Generator) -> np.ndarray:
-        """The per-episode model values (see :meth:`model_params`), drawn as mj_envs v0 does."""
-        if self.task == "pen":
-            return euler2quat([rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), 0.0])
-        obj = self.model.body_pos[self.obj_bid].copy()
-        obj[0] = rng.uniform(-0.15, 0.15)
-        obj[1] = rng.uniform(-0.15, 0.3)
-        target = np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(0.15, 0.35)])
-        return np.concatenate([obj, target])
-
-    def model_params(self) -> np.ndarray:
-        """Per-episode values stored in the model: pen target ``body_quat``; relocate ball ``body_pos`` ++ target ``site_pos``."""
-        m = self.model
-        if self.task == "pen":
-            return m.body_quat[self.target_bid].copy()
-        return np.concatenate([m.body_pos[self.obj_bid], m.site_pos[self.target_sid]])
-
-    def _set_model_params(self, params: np.ndarray) -> None:
-        m = self.model
-        if self.task == "pen":
-            m.body_quat[self.target_bid] = params[:4]
-        else:
-            m.body_pos[self.obj_bid] = params[:3]
-            m.site_pos[self.target_sid] = params[3:6]
 
     def _reset(self, seed: int) -> None:
         """Start an episode whose target (and ball placement) depend only on ``seed``."""
@@ -259,9 +272,7 @@ class AdroitTaskEnv(MujocoTaskEnv):
         d.qpos[:] = qpos
         d.qvel[:] = qvel
         mj.mj_forward(m, d)
-        if self.task == "pen":
-            self.pen_length = float(np.linalg.norm(d.site_xpos[self.obj_t_sid] - d.site_xpos[self.obj_b_sid]))
-            self.tar_length = float(np.linalg.norm(d.site_xpos[self.tar_t_sid] - d.site_xpos[self.tar_b_sid]))
+        self._started_episode()
         self._started = True  # reset(seed), an init_state_dict or a stored state: an episode is on
 
     def set_init_state_dict(self, state: dict[str, Any]) -> None:
@@ -271,7 +282,7 @@ class AdroitTaskEnv(MujocoTaskEnv):
         ``qpos`` (36), ``qvel`` (36), ``obj_pos`` (the ball's position at the start, i.e. its
         body position), ``target_pos``.
         """
-        missing = [k for k in self.info.init_state_keys if k not in state]
+        missing = [k for k in self.facts.init_state_keys if k not in state]
         if missing:
             raise EvalkitError(f"adroit {self.task}: init_state_dict lacks {', '.join(missing)}")
         qpos = np.asarray(state["qpos"], dtype=np.float64).reshape(-1)
@@ -279,24 +290,12 @@ class AdroitTaskEnv(MujocoTaskEnv):
         if qpos.shape != (self.model.nq,) or qvel.shape != (self.model.nv,):
             raise EvalkitError(f"adroit {self.task}: init_state_dict qpos/qvel have {qpos.shape}/{qvel.shape}, "
                                f"expected ({self.model.nq},)/({self.model.nv},)")
-        if self.task == "pen":
-            params = np.asarray(state["desired_orien"], dtype=np.float64).reshape(4)
-        else:
-            params = np.concatenate([np.asarray(state["obj_pos"], np.float64).reshape(3),
-                                     np.asarray(state["target_pos"], np.float64).reshape(3)])
-        self._start(params, qpos, qvel)
+        self._start(self._init_state_params(state), qpos, qvel)
 
     def init_state_dict(self) -> dict[str, np.ndarray]:
         """mj_envs' ``get_env_state`` of the current state, in ``init_state_dict`` form."""
         d = self.data
-        out = {"qpos": d.qpos.copy(), "qvel": d.qvel.copy()}
-        p = self.model_params()
-        if self.task == "pen":
-            out["desired_orien"] = p
-        else:
-            out["obj_pos"] = d.xpos[self.obj_bid].copy()
-            out["target_pos"] = p[3:6].copy()
-        return out
+        return {"qpos": d.qpos.copy(), "qvel": d.qvel.copy(), **self._init_state_extras(self.model_params())}
 
     def _step(self, a: np.ndarray) -> StepResult:
         """Apply one action (in ``[-1, 1]``) for ``dt`` seconds."""
@@ -307,69 +306,15 @@ class AdroitTaskEnv(MujocoTaskEnv):
         forward_keeping_warmstart(self.model, self.data)
         return self.evaluate()
 
-    def goal_terms(self) -> dict[str, float]:
-        """The quantities ``goal_achieved`` and the reward are made of, now."""
-        d = self.data
-        obj = d.xpos[self.obj_bid]
-        if self.task == "pen":
-            o = (d.site_xpos[self.obj_t_sid] - d.site_xpos[self.obj_b_sid]) / self.pen_length
-            t = (d.site_xpos[self.tar_t_sid] - d.site_xpos[self.tar_b_sid]) / self.tar_length
-            return {"goal_distance": float(np.linalg.norm(obj - d.site_xpos[self.eps_ball_sid])),
-                    "orien_similarity": float(np.dot(o, t)), "object_height": float(obj[2])}
-        palm = d.site_xpos[self.grasp_sid]
-        target = d.site_xpos[self.target_sid]
-        return {"goal_distance": float(np.linalg.norm(obj - target)), "palm_to_object": float(np.linalg.norm(palm - obj)),
-                "palm_to_target": float(np.linalg.norm(palm - target)), "object_height": float(obj[2])}
-
-    def goal_achieved(self) -> bool:
-        """mj_envs v0's ``goal_achieved`` in the current state."""
-        g = self.goal_terms()
-        if self.task == "pen":
-            return g["goal_distance"] < PEN_DISTANCE and g["orien_similarity"] > PEN_SIMILARITY
-        return g["goal_distance"] < RELOCATE_DISTANCE
-
     def evaluate(self) -> StepResult:
-        """Reward (mj_envs v0 dense) and ``goal_achieved`` of the current state."""
+        """Reward (mj_envs v0 dense), ``goal_achieved`` and ``done`` of the current state."""
         g = self.goal_terms()
-        dist = g["goal_distance"]
-        if self.task == "pen":
-            sim = g["orien_similarity"]
-            reward = -dist + sim
-            if dist < PEN_DISTANCE and sim > 0.9:
-                reward += 10.0
-            if dist < PEN_DISTANCE and sim > PEN_SIMILARITY:
-                reward += 50.0
-            if g["object_height"] < 0.075:
-                reward -= 5.0
-        else:
-            reward = -0.1 * g["palm_to_object"]
-            if g["object_height"] > 0.04:
-                reward += 1.0 - 0.5 * g["palm_to_target"] - 0.5 * dist
-            if dist < RELOCATE_DISTANCE:
-                reward += 10.0
-            if dist < 0.05:
-                reward += 20.0
-        # mj_envs pen_v0: `done = True` once the pen is below 0.075 m (dropped); relocate is never done
-        done = self.task == "pen" and g["object_height"] < 0.075
+        reward, done = self._reward_done(g)
         return StepResult(reward=float(reward), success=self.goal_achieved(), info=g, done=bool(done))
 
     def proprio(self) -> np.ndarray:
-        """``qpos[:24]`` (pen: hand joints) or ``qpos[:30]`` (relocate: arm + hand joints), ``float32``."""
-        return self.data.qpos[:self.info.proprio_dim].astype(np.float32)
-
-    def observation(self) -> np.ndarray:
-        """mj_envs v0's observation (pen 45-D, relocate 39-D)."""
-        d = self.data
-        qp = d.qpos[:-6]
-        obj = d.xpos[self.obj_bid]
-        if self.task == "pen":
-            des = d.site_xpos[self.eps_ball_sid]
-            o = (d.site_xpos[self.obj_t_sid] - d.site_xpos[self.obj_b_sid]) / self.pen_length
-            t = (d.site_xpos[self.tar_t_sid] - d.site_xpos[self.tar_b_sid]) / self.tar_length
-            return np.concatenate([qp, obj, d.qvel[-6:], o, t, obj - des, o - t]).astype(np.float64)
-        palm = d.site_xpos[self.grasp_sid]
-        target = d.site_xpos[self.target_sid]
-        return np.concatenate([qp, palm - obj, palm - target, obj - target]).astype(np.float64)
+        """The leading ``qpos`` entries of the task's proprioception joints, ``float32``."""
+        return self.data.qpos[:self.facts.proprio_dim].astype(np.float32)
 
     # --- state ---------------------------------------------------------------------------
     def get_state(self) -> np.ndarray:
@@ -379,7 +324,7 @@ class AdroitTaskEnv(MujocoTaskEnv):
     @property
     def state_size(self) -> int:
         """Entries of :meth:`get_state`."""
-        return self._physics_size + self._n_params
+        return self._physics_size + self.n_params
 
     def set_state(self, state: np.ndarray) -> None:
         """Restore a state from :meth:`get_state` (model values included)."""
@@ -394,6 +339,150 @@ class AdroitTaskEnv(MujocoTaskEnv):
         self._started = True
 
     # render and close: MujocoTaskEnv's
+
+
+class PenEnv(AdroitTaskEnv):
+    """mj_envs ``pen-v0``: turn the pen to a target orientation drawn per episode; done when it drops."""
+
+    n_params: ClassVar[int] = 4
+
+    def _bind(self) -> None:
+        m = self.model
+        self.target_bid = m.body("target").id
+        self.eps_ball_sid = m.site("eps_ball").id
+        self.obj_t_sid, self.obj_b_sid = m.site("object_top").id, m.site("object_bottom").id
+        self.tar_t_sid, self.tar_b_sid = m.site("target_top").id, m.site("target_bottom").id
+        self.pen_length = 1.0
+        self.tar_length = 1.0
+
+    def _draw_params(self, rng: np.random.Generator) -> np.ndarray:
+        """The target's orientation: roll and pitch U(-1, 1)."""
+        return euler2quat([rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), 0.0])
+
+    def model_params(self) -> np.ndarray:
+        """The target's ``body_quat``."""
+        return self.model.body_quat[self.target_bid].copy()
+
+    def _set_model_params(self, params: np.ndarray) -> None:
+        self.model.body_quat[self.target_bid] = params[:4]
+
+    def _started_episode(self) -> None:
+        d = self.data
+        self.pen_length = float(np.linalg.norm(d.site_xpos[self.obj_t_sid] - d.site_xpos[self.obj_b_sid]))
+        self.tar_length = float(np.linalg.norm(d.site_xpos[self.tar_t_sid] - d.site_xpos[self.tar_b_sid]))
+
+    def _init_state_params(self, state: dict[str, Any]) -> np.ndarray:
+        return np.asarray(state["desired_orien"], dtype=np.float64).reshape(4)
+
+    def _init_state_extras(self, params: np.ndarray) -> dict[str, np.ndarray]:
+        return {"desired_orien": params}
+
+    def _axes(self) -> tuple[np.ndarray, np.ndarray]:
+        d = self.data
+        o = (d.site_xpos[self.obj_t_sid] - d.site_xpos[self.obj_b_sid]) / self.pen_length
+        t = (d.site_xpos[self.tar_t_sid] - d.site_xpos[self.tar_b_sid]) / self.tar_length
+        return o, t
+
+    def goal_terms(self) -> dict[str, float]:
+        """Pen to ``eps_ball`` distance, pen-target axis cosine, pen height."""
+        d = self.data
+        obj = d.xpos[self.obj_bid]
+        o, t = self._axes()
+        return {"goal_distance": float(np.linalg.norm(obj - d.site_xpos[self.eps_ball_sid])),
+                "orien_similarity": float(np.dot(o, t)), "object_height": float(obj[2])}
+
+    def goal_achieved(self) -> bool:
+        g = self.goal_terms()
+        return g["goal_distance"] < PEN_DISTANCE and g["orien_similarity"] > PEN_SIMILARITY
+
+    def _reward_done(self, g: dict[str, float]) -> tuple[float, bool]:
+        dist, sim = g["goal_distance"], g["orien_similarity"]
+        reward = -dist + sim
+        if dist < PEN_DISTANCE and sim > 0.9:
+            reward += 10.0
+        if dist < PEN_DISTANCE and sim > PEN_SIMILARITY:
+            reward += 50.0
+        if g["object_height"] < 0.075:
+            reward -= 5.0
+        return reward, g["object_height"] < 0.075  # pen_v0: `done = True` once the pen has dropped
+
+    def observation(self) -> np.ndarray:
+        """mj_envs v0's 45-D pen observation."""
+        d = self.data
+        qp = d.qpos[:-6]
+        obj = d.xpos[self.obj_bid]
+        des = d.site_xpos[self.eps_ball_sid]
+        o, t = self._axes()
+        return np.concatenate([qp, obj, d.qvel[-6:], o, t, obj - des, o - t]).astype(np.float64)
+
+
+class RelocateEnv(AdroitTaskEnv):
+    """mj_envs ``relocate-v0``: carry the ball, placed per episode, to a target drawn per episode."""
+
+    n_params: ClassVar[int] = 6
+
+    def _bind(self) -> None:
+        self.target_sid = self.model.site("target").id
+
+    def _draw_params(self, rng: np.random.Generator) -> np.ndarray:
+        """The ball's body position (x U(-0.15, 0.15), y U(-0.15, 0.3)) ++ the target site's."""
+        obj = self.model.body_pos[self.obj_bid].copy()
+        obj[0] = rng.uniform(-0.15, 0.15)
+        obj[1] = rng.uniform(-0.15, 0.3)
+        target = np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), rng.uniform(0.15, 0.35)])
+        return np.concatenate([obj, target])
+
+    def model_params(self) -> np.ndarray:
+        """The ball's ``body_pos`` ++ the target's ``site_pos``."""
+        m = self.model
+        return np.concatenate([m.body_pos[self.obj_bid], m.site_pos[self.target_sid]])
+
+    def _set_model_params(self, params: np.ndarray) -> None:
+        self.model.body_pos[self.obj_bid] = params[:3]
+        self.model.site_pos[self.target_sid] = params[3:6]
+
+    def _init_state_params(self, state: dict[str, Any]) -> np.ndarray:
+        return np.concatenate([np.asarray(state["obj_pos"], np.float64).reshape(3),
+                               np.asarray(state["target_pos"], np.float64).reshape(3)])
+
+    def _init_state_extras(self, params: np.ndarray) -> dict[str, np.ndarray]:
+        return {"obj_pos": self.data.xpos[self.obj_bid].copy(), "target_pos": params[3:6].copy()}
+
+    def goal_terms(self) -> dict[str, float]:
+        """Ball to target, palm to ball and to target, ball height."""
+        d = self.data
+        obj = d.xpos[self.obj_bid]
+        palm = d.site_xpos[self.grasp_sid]
+        target = d.site_xpos[self.target_sid]
+        return {"goal_distance": float(np.linalg.norm(obj - target)), "palm_to_object": float(np.linalg.norm(palm - obj)),
+                "palm_to_target": float(np.linalg.norm(palm - target)), "object_height": float(obj[2])}
+
+    def goal_achieved(self) -> bool:
+        return self.goal_terms()["goal_distance"] < RELOCATE_DISTANCE
+
+    def _reward_done(self, g: dict[str, float]) -> tuple[float, bool]:
+        dist = g["goal_distance"]
+        reward = -0.1 * g["palm_to_object"]
+        if g["object_height"] > 0.04:
+            reward += 1.0 - 0.5 * g["palm_to_target"] - 0.5 * dist
+        if dist < RELOCATE_DISTANCE:
+            reward += 10.0
+        if dist < 0.05:
+            reward += 20.0
+        return reward, False  # relocate is never done
+
+    def observation(self) -> np.ndarray:
+        """mj_envs v0's 39-D relocate observation."""
+        d = self.data
+        qp = d.qpos[:-6]
+        obj = d.xpos[self.obj_bid]
+        palm = d.site_xpos[self.grasp_sid]
+        target = d.site_xpos[self.target_sid]
+        return np.concatenate([qp, palm - obj, palm - target, obj - target]).astype(np.float64)
+
+
+ENVS: dict[str, type[AdroitTaskEnv]] = {"pen": PenEnv, "relocate": RelocateEnv}
+"""Task -> its env class."""
 
 
 # --- CortexBench demo pickles ------------------------------------------------------------------
@@ -519,7 +608,7 @@ class AdroitSuite(Suite):
 
     def make_env(self, task: str, render: RenderSettings | None = None) -> AdroitTaskEnv:
         """A new env for ``task``; ``render=None`` makes one that cannot render."""
-        return AdroitTaskEnv(self, task, render)
+        return ENVS[self.check_task(task)](self, task, render)
 
     def make_expert(self, task: str) -> Expert:
         """relocate: the scripted grasp-lift-carry primitive; pen: the sampling planner."""
@@ -543,7 +632,7 @@ class AdroitSuite(Suite):
     def describe(self) -> dict[str, Any]:
         """Tasks, cameras, metrics and each task's proprioception and success rule."""
         out = super().describe()
-        out["proprio"] = {t: list(proprio_joints(t)) for t in TASKS}
+        out["proprio"] = {t: list(TASKS[t].proprio_joints) for t in TASKS}
         out["success_rule"] = {t: f"goal_achieved on > {i.success_steps} of {i.horizon} steps" for t, i in TASKS.items()}
         return out
 

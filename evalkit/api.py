@@ -147,6 +147,7 @@ def cell_spec(cfg: Any, explicit: list[str], plan: RunPlan, task: str, camera: s
                     reference_protocol=_paper_protocol(cfg.suite, task), policy=plan.policy,
                     policy_name=plan.policy_name, render=plan.render, seed=int(cfg.seed),
                     results_dir=Path(cfg.results_dir), device=cfg.device, num_envs=cfg.num_envs,
+                    num_workers=cfg.get("num_workers"),
                     cache_frames=bool(cfg.cache_frames), force=bool(cfg.force), progress=_progress(cfg),
                     resolved_config={**plan.resolved, "task": task, "camera": camera},
                     loggers=dict(cfg.get("loggers") or {}), video=dict(cfg.get("video") or {}),

@@ -71,6 +71,7 @@ main keys:
   protocol.<key>=<value> e.g. protocol.demos=10 protocol.eval.episodes=5 protocol.train.length=50
   render.width=/height=  render size in pixels, 16..4096 (default: the protocol's); render.backend=egl|osmesa
   num_envs=<int>         environments stepped together in rollouts (>= 1; default: all episodes at once)
+  num_workers=<int>      processes that step and render them (0: in this process; default: one per core)
   results_dir=<dir>      where records go (default ./results); the caches live under $EVALKIT_HOME
   device=cpu|cuda  force=true  progress=true|false  video.enabled=true  loggers.tensorboard=true
   -m ... launcher=basic|joblib|slurm|submitit_local|ray   a sweep over comma-separated values

@@ -364,6 +364,7 @@ RULES: dict[str, Rule] = {
     "seed": Rule("int", 0, MAX_SEED),
     "n": Rule("int", 1, nullable=True),  # demos: episodes to record
     "num_envs": Rule("int", 1, nullable=True),
+    "num_workers": Rule("int", 0, nullable=True),
     "render.width": Rule("int", MIN_RENDER_SIZE, MAX_RENDER_SIZE, nullable=True),
     "render.height": Rule("int", MIN_RENDER_SIZE, MAX_RENDER_SIZE, nullable=True),
     "render.offsamples": Rule("int", 0),

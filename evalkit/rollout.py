@@ -13,22 +13,27 @@ import torch
 from evalkit.backbones.base import Backbone
 from evalkit.entries import require_finite
 from evalkit.errors import EvalkitError
-from evalkit.envs.base import StepResult, Suite, TaskEnv
+from evalkit.envs.base import StepResult, Suite
 from evalkit.policies.bc import BCPolicy
 from evalkit.progress import progress as progress_bar
 from evalkit.render import RenderSettings
+from evalkit.workers import LocalEnvs, WorkerEnvs, resolve_num_workers
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
 class RolloutTimes:
-    """Seconds spent inside rollouts, by kind of work."""
+    """Seconds spent inside rollouts, by kind of work. ``sim`` and ``render`` are summed over the
+    worker processes where there are ``workers``; ``wait`` is the main process's time in
+    environment calls (its own stepping and rendering, or waiting for the workers)."""
 
     sim: float = 0.0
     render: float = 0.0
     embed: float = 0.0
     policy: float = 0.0
+    wait: float = 0.0
+    workers: int = 0
 
     def as_dict(self) -> dict[str, float]:
         return {k: round(v, 3) for k, v in self.__dict__.items()}
@@ -45,6 +50,9 @@ class Evaluator:
         render: Render settings.
         backbone: The frozen backbone.
         num_envs: Environments stepped together (each step: one batched ``embed``).
+        num_workers: Processes that step and render the environments
+            (:class:`evalkit.workers.WorkerEnvs`); ``0`` steps them in this process, ``None``
+            one per usable core (at most one per environment). The episodes are the same either way.
         device: Torch device of the policy.
         progress: Show a progress bar.
         film: Keep the frames of the first ``film`` episodes of every :meth:`evaluate`
@@ -58,23 +66,40 @@ class Evaluator:
     render: RenderSettings
     backbone: Backbone
     num_envs: int
+    num_workers: int | None = 0
     device: str = "cpu"
     progress: bool = True
     film: int = 0
     times: RolloutTimes = field(default_factory=RolloutTimes)
     films: dict[int, np.ndarray] = field(default_factory=dict)
-    _envs: list[TaskEnv] = field(default_factory=list)
+    _envs: LocalEnvs | WorkerEnvs | None = None
 
-    def _pool(self, n: int) -> list[TaskEnv]:
-        while len(self._envs) < n:
-            self._envs.append(self.suite.make_env(self.task, render=self.render))
-        return self._envs[:n]
+    def _pool(self, n: int) -> LocalEnvs | WorkerEnvs:
+        """The environments of ``n`` episodes at once (made on first use, remade if more are needed)."""
+        if isinstance(self._envs, WorkerEnvs) and self._envs.num_envs < n:
+            self.close()
+        if self._envs is None:
+            state_oracle = self.backbone.inputs == "state"  # the observation is the embedding; nothing rendered
+            camera = None if state_oracle else self.camera
+            proprio = bool(self.suite.task_spec(self.task).proprio_dim)
+            workers = resolve_num_workers(self.num_workers, n)
+            self._envs = (WorkerEnvs(self.suite, self.task, self.render, camera, proprio, n, workers) if workers
+                          else LocalEnvs(self.suite, self.task, self.render, camera, proprio))
+            self.times.workers = workers
+        return self._envs
 
     def close(self) -> None:
-        """Close every environment of the pool."""
-        for env in self._envs:
-            env.close()
-        self._envs.clear()
+        """Close every environment of the pool (and stop its workers), keeping their times."""
+        if self._envs is None:
+            return
+        try:
+            if isinstance(self._envs, WorkerEnvs):
+                self._envs.collect_times()
+            self.times.sim += self._envs.times["sim"]
+            self.times.render += self._envs.times["render"]
+        finally:
+            self._envs.close()
+            self._envs = None
 
     def evaluate(self, policy: BCPolicy, seeds: list[int], label: str = "eval",
                  stop_on_done: bool = True) -> dict[str, Any]:
@@ -113,39 +138,35 @@ class Evaluator:
         envs = self._pool(len(seeds))
         k = policy.config.history if policy.config.fusion != "none" else 1
         t = time.perf_counter
-        for env, s in zip(envs, seeds):
-            t0 = t()
-            env.reset(s)
-            self.times.sim += t() - t0
-        state_oracle = self.backbone.inputs == "state"  # the observation is the embedding; nothing rendered
+        t0 = t()
+        envs.reset(seeds)
+        self.times.wait += t() - t0
+        state_oracle = self.backbone.inputs == "state"
         goals: torch.Tensor | None = None
         if spec.goal_image and not state_oracle:  # one goal-image embedding per episode, put before the proprio
-            t0 = t()
-            goal_frames = np.stack([env.goal_frame(self.camera) for env in envs])
+            goal_frames = envs.goal_frames(len(seeds))
             t1 = t()
             goals = self.backbone.embed(torch.from_numpy(goal_frames).permute(0, 3, 1, 2)).float()
-            self.times.render += t1 - t0
             self.times.embed += t() - t1
         steps: list[list[StepResult]] = [[] for _ in seeds]
         history: torch.Tensor | None = None
         filmed = [j for j in range(len(seeds)) if first + j < self.film and not state_oracle]
         reels: dict[int, list[np.ndarray]] = {j: [] for j in filmed}
-        alive = list(range(len(envs)))  # episodes still running (all, unless one says done)
+        alive = list(range(len(seeds)))  # episodes still running (all, unless one says done)
         for step in range(spec.horizon):
             if not alive:
                 break
-            live = [envs[j] for j in alive]
             t0 = t()
+            seen = envs.inputs(alive)
             if state_oracle:
-                t1 = t0
-                emb = torch.from_numpy(np.stack([env.observation() for env in live])).float()
+                t1 = t()
+                emb = torch.from_numpy(seen.observations).float()
             else:
-                frames = np.stack([env.render(self.camera) for env in live])
                 for row, j in enumerate(alive):
                     if j in reels:
-                        reels[j].append(frames[row])
+                        reels[j].append(seen.pixels[row])
                 t1 = t()
-                emb = self.backbone.embed(torch.from_numpy(frames).permute(0, 3, 1, 2))
+                emb = self.backbone.embed(torch.from_numpy(seen.pixels).permute(0, 3, 1, 2))
             require_finite(emb.numpy(), f"{'observations' if state_oracle else 'embeddings'} at step {step} of "
                                         f"{self.suite.name}/{self.task} rollouts (backbone {self.backbone.name}, "
                                         f"weights {self.backbone.weights.source})")
@@ -154,8 +175,7 @@ class Evaluator:
                 history = emb[:, None].repeat(1, k, 1)
             else:
                 history[alive] = torch.cat([history[alive, 1:], emb[:, None]], dim=1)
-            proprio = (torch.from_numpy(np.stack([env.proprio() for env in live])).float()
-                       if spec.proprio_dim else None)
+            proprio = torch.from_numpy(seen.proprio).float() if seen.proprio is not None else None
             if goals is not None:
                 proprio = goals[alive] if proprio is None else torch.cat([goals[alive], proprio], dim=1)
             with torch.inference_mode():
@@ -163,14 +183,14 @@ class Evaluator:
                                  proprio.to(self.device) if proprio is not None else None).cpu().numpy()
             require_finite(actions, f"policy actions at step {step} of {self.suite.name}/{self.task} rollouts")
             t3 = t()
-            for row, (j, env) in enumerate(zip(alive, live)):
-                steps[j].append(env.step(actions[row]))
+            results = envs.step(alive, actions, more=step + 1 < spec.horizon, stop_on_done=stop_on_done)
+            for j, result in zip(alive, results):
+                steps[j].append(result)
             t4 = t()
-            self.times.render += t1 - t0
             self.times.embed += t2 - t1
             self.times.policy += t3 - t2
-            self.times.sim += t4 - t3
-            bar.update(len(live))
+            self.times.wait += (t1 - t0) + (t4 - t3)
+            bar.update(len(alive))
             if stop_on_done:
                 ended = [j for j in alive if steps[j][-1].done]
                 if ended:

@@ -89,6 +89,7 @@ class CellSpec:
     results_dir: Path
     device: str = "cpu"
     num_envs: int | None = None
+    num_workers: int | None = 0
     cache_frames: bool = True
     force: bool = False
     progress: bool = True
@@ -351,7 +352,8 @@ def train_and_evaluate(spec: CellSpec, data: TrainingData, times: dict[str, floa
     policy = BCPolicy(data.embed_dim, data.goal_dim + task_spec.proprio_dim, task_spec.action_dim,
                       spec.policy).to(spec.device)
     evaluator = Evaluator(suite, task, spec.camera, spec.render, spec.backbone,
-                          num_envs=spec.num_envs or spec.protocol.eval.episodes, device=spec.device,
+                          num_envs=spec.num_envs or spec.protocol.eval.episodes, num_workers=spec.num_workers,
+                          device=spec.device,
                           progress=spec.progress,
                           film=int(spec.video.get("episodes", 1)) if spec.video.get("enabled") else 0)
     evaluations: list[dict[str, Any]] = []

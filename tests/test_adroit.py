@@ -279,7 +279,7 @@ def test_init_state_dict_roundtrip(make_sim_env) -> None:
         env.reset(7)
         start = env.get_state()
         d = env.init_state_dict()
-        assert set(d) == set(env.info.init_state_keys)
+        assert set(d) == set(env.facts.init_state_keys)
         env.reset(8)
         env.set_init_state_dict(d)
         np.testing.assert_array_equal(env.get_state(), start)
