@@ -57,6 +57,7 @@ client simulated before: the expert's episode from a seed ends bitwise in the go
 
 from __future__ import annotations
 
+import abc
 import contextlib
 import io
 import logging
@@ -103,11 +104,12 @@ class TaskFacts:
     fingers: int
     max_action: float
     fixed_cube: bool
+    goal_image: bool
 
 
 TASKS: dict[str, TaskFacts] = {
-    "reach_cube": TaskFacts(horizon=5, fingers=1, max_action=5.0, fixed_cube=True),
-    "move_cube": TaskFacts(horizon=10, fingers=3, max_action=8.0, fixed_cube=False),
+    "reach_cube": TaskFacts(horizon=5, fingers=1, max_action=5.0, fixed_cube=True, goal_image=False),
+    "move_cube": TaskFacts(horizon=10, fingers=3, max_action=8.0, fixed_cube=False, goal_image=True),
 }
 
 CAMERAS = {"image_60": 0, "image_180": 1, "image_300": 2}
@@ -240,13 +242,11 @@ class TriFingerTaskEnv(TaskEnv):
         yaw = rng.uniform(0, 2 * np.pi)
         self.cube_start = np.array([r * np.cos(th), r * np.sin(th), CUBE_HALF_WIDTH])
         self.cube_start_quat = np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
-        self.target = self.cube_start.copy()
-        if self.task == "move_cube":
-            for _ in range(1000):
-                r, th = GOAL_RADIUS * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
-                self.target = np.array([r * np.cos(th), r * np.sin(th), CUBE_HALF_WIDTH])
-                if np.linalg.norm(self.target[:2] - self.cube_start[:2]) >= MIN_GOAL_DISTANCE:
-                    break
+        self.target = self._sample_target(rng)
+
+    def _sample_target(self, rng: np.random.Generator) -> np.ndarray:
+        """Where the task wants the cube (after the start is drawn from ``rng``)."""
+        return self.cube_start.copy()
 
     def _place_start(self) -> None:
         pb = self._pb
@@ -270,16 +270,10 @@ class TriFingerTaskEnv(TaskEnv):
         self._seed = int(seed)
         self.goal = self.cube_start.copy()
         self._goal_state = None
-        if self.task == "move_cube":
-            from evalkit.policies.experts.trifinger import TriFingerScriptedExpert
+        self._make_goal()
 
-            expert = TriFingerScriptedExpert(self.task)
-            expert.reset(self)
-            for _ in range(self.spec.horizon):
-                self._advance(expert.act(self))
-            self._goal_state = self.get_state()
-            self.goal = self._goal_state[18:21].copy()
-            self._place_start()
+    def _make_goal(self) -> None:
+        """Set the episode's goal (after the start is placed); reach_cube's is the cube itself."""
 
     def _advance(self, action: np.ndarray) -> None:
         """One policy step: ``action`` in cm (clipped), tracked for :data:`STEP_SIZE` simulation steps."""
@@ -319,24 +313,17 @@ class TriFingerTaskEnv(TaskEnv):
         pos, quat = self._pb.getBasePositionAndOrientation(self._cube, physicsClientId=self._client)
         return np.array(pos), np.array(quat)
 
+    @abc.abstractmethod
     def scaled_success(self) -> float:
         """CortexBench's scaled success now (see the module table)."""
-        if self.task == "reach_cube":
-            return reach_scaled_success(self.fingertips()[:3], self.tip_start[:3], self.cube_start)
-        return move_scaled_success(self.cube_position(), self.cube_start, self.goal)
+
+    @abc.abstractmethod
+    def _scores(self, score: float) -> dict[str, float]:
+        """The step's metrics: ``scaled_success`` (``score``), ``distance_cm`` and the task's own."""
 
     def _result(self) -> StepResult:
         score = self.scaled_success()
-        if self.task == "reach_cube":
-            dist = float(np.linalg.norm(self.fingertips()[:3] - self.cube_start))
-            info = {"scaled_success": score, "distance_cm": TRAJ_SCALE * dist}
-        else:
-            cube = self.cube_position()
-            info = {"scaled_success": score,
-                    "distance_cm": TRAJ_SCALE * float(np.linalg.norm(cube - self.goal)),
-                    "target_scaled_success": move_scaled_success(cube, self.cube_start, self.target),
-                    "target_distance_cm": TRAJ_SCALE * float(np.linalg.norm(cube - self.target))}
-        return StepResult(reward=score, success=score >= 1.0, info=info)
+        return StepResult(reward=score, success=score >= 1.0, info=self._scores(score))
 
     def proprio(self) -> np.ndarray:
         """The 9 fingertip positions in cm, ``float32 [9]``."""
@@ -408,6 +395,61 @@ class TriFingerTaskEnv(TaskEnv):
             with contextlib.suppress(Exception):
                 self._pb.disconnect(physicsClientId=self._client)
             self._finger = None
+
+
+class ReachCubeEnv(TriFingerTaskEnv):
+    """reach_cube: finger 0 reaches the cube, which is fixed where it starts."""
+
+    def scaled_success(self) -> float:
+        return reach_scaled_success(self.fingertips()[:3], self.tip_start[:3], self.cube_start)
+
+    def _scores(self, score: float) -> dict[str, float]:
+        dist = float(np.linalg.norm(self.fingertips()[:3] - self.cube_start))
+        return {"scaled_success": score, "distance_cm": TRAJ_SCALE * dist}
+
+
+class MoveCubeEnv(TriFingerTaskEnv):
+    """move_cube: three fingers carry the cube to a goal; the goal is where the scripted controller
+    (:mod:`evalkit.envs.trifinger_script`) carries it from this start, and its goal image is the
+    frame of that final state."""
+
+    def _sample_target(self, rng: np.random.Generator) -> np.ndarray:
+        """The point the scripted controller aims at: a disc of :data:`GOAL_RADIUS`, at least
+        :data:`MIN_GOAL_DISTANCE` from the start."""
+        target = self.cube_start.copy()
+        for _ in range(1000):
+            r, th = GOAL_RADIUS * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
+            target = np.array([r * np.cos(th), r * np.sin(th), CUBE_HALF_WIDTH])
+            if np.linalg.norm(target[:2] - self.cube_start[:2]) >= MIN_GOAL_DISTANCE:
+                break
+        return target
+
+    def _make_goal(self) -> None:
+        """Run the scripted controller once from the start: its final cube position is the goal and
+        its final state is what :meth:`goal_frame` renders; then place the start again."""
+        from evalkit.envs.trifinger_script import TriFingerScriptedExpert
+
+        script = TriFingerScriptedExpert(self.task)
+        script.reset(self)
+        for _ in range(self.spec.horizon):
+            self._advance(script.act(self))
+        self._goal_state = self.get_state()
+        self.goal = self._goal_state[18:21].copy()
+        self._place_start()
+
+    def scaled_success(self) -> float:
+        return move_scaled_success(self.cube_position(), self.cube_start, self.goal)
+
+    def _scores(self, score: float) -> dict[str, float]:
+        cube = self.cube_position()
+        return {"scaled_success": score,
+                "distance_cm": TRAJ_SCALE * float(np.linalg.norm(cube - self.goal)),
+                "target_scaled_success": move_scaled_success(cube, self.cube_start, self.target),
+                "target_distance_cm": TRAJ_SCALE * float(np.linalg.norm(cube - self.target))}
+
+
+ENVS: dict[str, type[TriFingerTaskEnv]] = {"reach_cube": ReachCubeEnv, "move_cube": MoveCubeEnv}
+"""Task -> its env class."""
 
 
 @register_suite
@@ -485,16 +527,16 @@ class TriFingerSuite(Suite):
         f = TASKS[task]
         return TaskSpec(suite=self.name, name=task, horizon=f.horizon, action_dim=3 * f.fingers, proprio_dim=9,
                         action_low=-f.max_action, action_high=f.max_action,
-                        goal_image=task == "move_cube")
+                        goal_image=f.goal_image)
 
     def make_env(self, task: str, render: RenderSettings | None = None) -> TriFingerTaskEnv:
         """A new env (its own pybullet client) for ``task``."""
-        return TriFingerTaskEnv(self, task, render)
+        return ENVS[self.check_task(task)](self, task, render)
 
     def make_expert(self, task: str) -> Expert:
         """The scripted fingertip expert for ``task``."""
         self.check_task(task)
-        from evalkit.policies.experts.trifinger import TriFingerScriptedExpert
+        from evalkit.envs.trifinger_script import TriFingerScriptedExpert
 
         return TriFingerScriptedExpert(task)
 

@@ -17,7 +17,7 @@ simulator itself:
    samples around the previous round's best plan (which stays in as sample 0, so the best
    objective never gets worse), a few sequential refinements per control step.
 4. Recompute the task's reward at the end of every control step from the rolled-out
-   states and sensors (:class:`TaskReward`, which the tests check against dm_control's own
+   states and sensors (:class:`TaskReward` per task, which the tests check against dm_control's own
    reward step by step), add the planning-only shaping term (and ``terminal`` times the
    last step's value, a stand-in for the value of the final state), and keep the best sample
    ("predictive sampling": the best sample, not an MPPI average, which did worse here).
@@ -124,56 +124,110 @@ SPIN_SHAPING_CAP = 3.0
 
 
 class TaskReward:
-    """A task's dm_control reward, recomputed from rolled-out states and sensor readings.
+    """A task's dm_control reward, recomputed from rolled-out states and sensor readings; one
+    subclass per task.
 
     Args:
-        task: evalkit task name.
         model: The env's ``mujoco.MjModel`` (per-episode model changes, e.g. the reacher's
             target, are read when the object is made: make one per episode).
     """
 
-    def __init__(self, task: str, model: Any):
-        import mujoco
-
-        self.task = task
+    def __init__(self, model: Any):
         self.nq, self.nv = int(model.nq), int(model.nv)
         self.qpos0 = 1  # mjSTATE_FULLPHYSICS: [time, qpos, qvel, act, ...]
         self.qvel0 = 1 + self.nq
+        self._bind(model)
 
-        def qadr(joint: str) -> int:
-            return int(model.jnt_qposadr[model.joint(joint).id])
+    @staticmethod
+    def qadr(model: Any, joint: str) -> int:
+        return int(model.jnt_qposadr[model.joint(joint).id])
 
-        def vadr(joint: str) -> int:
-            return int(model.jnt_dofadr[model.joint(joint).id])
+    @staticmethod
+    def vadr(model: Any, joint: str) -> int:
+        return int(model.jnt_dofadr[model.joint(joint).id])
 
-        def sensor(name: str) -> int:
-            return int(model.sensor_adr[model.sensor(name).id])
+    @staticmethod
+    def sensor(model: Any, name: str) -> int:
+        return int(model.sensor_adr[model.sensor(name).id])
 
-        if task in ("walker_stand", "walker_walk"):
-            self.move_speed = 0.0 if task == "walker_stand" else 1.0
-            self.rootz, self.rooty = qadr("rootz"), qadr("rooty")
-            self.torso_z0 = float(model.body_pos[model.body("torso").id][2])
-            self.speed_sensor = sensor("torso_subtreelinvel")
-        elif task == "cheetah_run":
-            self.speed_sensor = sensor("torso_subtreelinvel")
-        elif task == "reacher_easy":
-            for body in ("arm", "hand", "finger"):
-                if not np.allclose(model.body_quat[model.body(body).id], [1, 0, 0, 0]):
-                    raise EvalkitError(f"reacher: body {body} is rotated; the planar kinematics assume not")
-            self.arm_pos = model.body_pos[model.body("arm").id][:2].copy()
-            self.hand_pos = model.body_pos[model.body("hand").id][:2].copy()
-            self.finger_pos = (model.body_pos[model.body("finger").id][:2]
-                               + model.geom_pos[model.geom("finger").id][:2])
-            self.shoulder, self.wrist = qadr("shoulder"), qadr("wrist")
-            self.target = model.geom_pos[model.geom("target").id][:2].copy()
-            self.radii = float(model.geom_size[model.geom("target").id][0] + model.geom_size[model.geom("finger").id][0])
-        elif task == "finger_spin":
-            self.hinge_vel = vadr("hinge")
-        else:
-            raise UnknownNameError("dmc task", task, list(PLANNERS))
-        self._mujoco = mujoco
+    def _bind(self, model: Any) -> None:
+        """Read the addresses and model values the reward needs."""
 
-    def _reacher_distance(self, states: np.ndarray) -> np.ndarray:
+    def rewards(self, states: np.ndarray, sensors: np.ndarray) -> np.ndarray:
+        """dm_control's reward for each state.
+
+        Args:
+            states: ``[..., nstate]`` ``mjSTATE_FULLPHYSICS`` states (after a control step).
+            sensors: ``[..., nsensordata]`` the sensor readings *of those states* (what
+                dm_control reads after its step).
+        """
+        raise NotImplementedError
+
+    def shaping(self, states: np.ndarray, sensors: np.ndarray) -> np.ndarray:
+        """The planning-only shaping term (unweighted); zero for the dense tasks."""
+        return np.zeros(states.shape[:-1])
+
+
+class WalkerReward(TaskReward):
+    """walker_stand (``move_speed`` 0) and walker_walk (1): standing, upright, moving."""
+
+    move_speed = 0.0
+
+    def _bind(self, model: Any) -> None:
+        self.rootz, self.rooty = self.qadr(model, "rootz"), self.qadr(model, "rooty")
+        self.torso_z0 = float(model.body_pos[model.body("torso").id][2])
+        self.speed_sensor = self.sensor(model, "torso_subtreelinvel")
+
+    def rewards(self, states: np.ndarray, sensors: np.ndarray) -> np.ndarray:
+        from dm_control.utils import rewards as dm_rewards
+
+        height = self.torso_z0 + states[..., self.qpos0 + self.rootz]
+        upright = np.cos(states[..., self.qpos0 + self.rooty])
+        standing = dm_rewards.tolerance(height, bounds=(1.2, float("inf")), margin=0.6)
+        stand = (3.0 * standing + (1.0 + upright) / 2.0) / 4.0
+        if self.move_speed == 0.0:
+            return stand
+        move = dm_rewards.tolerance(sensors[..., self.speed_sensor], bounds=(self.move_speed, float("inf")),
+                                    margin=self.move_speed / 2, value_at_margin=0.5, sigmoid="linear")
+        return stand * (5.0 * move + 1.0) / 6.0
+
+
+class WalkerWalkReward(WalkerReward):
+    move_speed = 1.0
+
+
+class CheetahRunReward(TaskReward):
+    """cheetah_run: forward speed up to 10 m/s; shaping: the speed itself."""
+
+    def _bind(self, model: Any) -> None:
+        self.speed_sensor = self.sensor(model, "torso_subtreelinvel")
+
+    def rewards(self, states: np.ndarray, sensors: np.ndarray) -> np.ndarray:
+        from dm_control.utils import rewards as dm_rewards
+
+        return dm_rewards.tolerance(sensors[..., self.speed_sensor], bounds=(10.0, float("inf")), margin=10.0,
+                                    value_at_margin=0.0, sigmoid="linear")
+
+    def shaping(self, states: np.ndarray, sensors: np.ndarray) -> np.ndarray:
+        return sensors[..., self.speed_sensor] / 10.0
+
+
+class ReacherReward(TaskReward):
+    """reacher_easy: the finger inside the target; shaping: minus the distance (planar kinematics)."""
+
+    def _bind(self, model: Any) -> None:
+        for body in ("arm", "hand", "finger"):
+            if not np.allclose(model.body_quat[model.body(body).id], [1, 0, 0, 0]):
+                raise EvalkitError(f"reacher: body {body} is rotated; the planar kinematics assume not")
+        self.arm_pos = model.body_pos[model.body("arm").id][:2].copy()
+        self.hand_pos = model.body_pos[model.body("hand").id][:2].copy()
+        self.finger_pos = (model.body_pos[model.body("finger").id][:2]
+                           + model.geom_pos[model.geom("finger").id][:2])
+        self.shoulder, self.wrist = self.qadr(model, "shoulder"), self.qadr(model, "wrist")
+        self.target = model.geom_pos[model.geom("target").id][:2].copy()
+        self.radii = float(model.geom_size[model.geom("target").id][0] + model.geom_size[model.geom("finger").id][0])
+
+    def _distance(self, states: np.ndarray) -> np.ndarray:
         q0 = states[..., self.qpos0 + self.shoulder]
         q1 = q0 + states[..., self.qpos0 + self.wrist]
         c0, s0, c1, s1 = np.cos(q0), np.sin(q0), np.cos(q1), np.sin(q1)
@@ -184,41 +238,39 @@ class TaskReward:
         return np.hypot(self.target[0] - x, self.target[1] - y)
 
     def rewards(self, states: np.ndarray, sensors: np.ndarray) -> np.ndarray:
-        """dm_control's reward for each state.
-
-        Args:
-            states: ``[..., nstate]`` ``mjSTATE_FULLPHYSICS`` states (after a control step).
-            sensors: ``[..., nsensordata]`` the sensor readings *of those states* (what
-                dm_control reads after its step).
-        """
         from dm_control.utils import rewards as dm_rewards
 
-        if self.task in ("walker_stand", "walker_walk"):
-            height = self.torso_z0 + states[..., self.qpos0 + self.rootz]
-            upright = np.cos(states[..., self.qpos0 + self.rooty])
-            standing = dm_rewards.tolerance(height, bounds=(1.2, float("inf")), margin=0.6)
-            stand = (3.0 * standing + (1.0 + upright) / 2.0) / 4.0
-            if self.move_speed == 0.0:
-                return stand
-            move = dm_rewards.tolerance(sensors[..., self.speed_sensor], bounds=(self.move_speed, float("inf")),
-                                        margin=self.move_speed / 2, value_at_margin=0.5, sigmoid="linear")
-            return stand * (5.0 * move + 1.0) / 6.0
-        if self.task == "cheetah_run":
-            return dm_rewards.tolerance(sensors[..., self.speed_sensor], bounds=(10.0, float("inf")), margin=10.0,
-                                        value_at_margin=0.0, sigmoid="linear")
-        if self.task == "reacher_easy":
-            return dm_rewards.tolerance(self._reacher_distance(states), bounds=(0.0, self.radii))
+        return dm_rewards.tolerance(self._distance(states), bounds=(0.0, self.radii))
+
+    def shaping(self, states: np.ndarray, sensors: np.ndarray) -> np.ndarray:
+        return -self._distance(states)
+
+
+class FingerSpinReward(TaskReward):
+    """finger_spin: the spinner faster than 15 rad/s (clockwise); shaping: its speed, capped."""
+
+    def _bind(self, model: Any) -> None:
+        self.hinge_vel = self.vadr(model, "hinge")
+
+    def rewards(self, states: np.ndarray, sensors: np.ndarray) -> np.ndarray:
         return (states[..., self.qvel0 + self.hinge_vel] <= -15.0).astype(np.float64)
 
     def shaping(self, states: np.ndarray, sensors: np.ndarray) -> np.ndarray:
-        """The planning-only shaping term (unweighted); zero for the dense tasks."""
-        if self.task == "reacher_easy":
-            return -self._reacher_distance(states)
-        if self.task == "finger_spin":
-            return np.clip(-states[..., self.qvel0 + self.hinge_vel] / 15.0, -1.0, SPIN_SHAPING_CAP)
-        if self.task == "cheetah_run":
-            return sensors[..., self.speed_sensor] / 10.0
-        return np.zeros(states.shape[:-1])
+        return np.clip(-states[..., self.qvel0 + self.hinge_vel] / 15.0, -1.0, SPIN_SHAPING_CAP)
+
+
+REWARDS: dict[str, type[TaskReward]] = {
+    "walker_stand": WalkerReward, "walker_walk": WalkerWalkReward, "reacher_easy": ReacherReward,
+    "cheetah_run": CheetahRunReward, "finger_spin": FingerSpinReward,
+}
+"""Task -> its reward."""
+
+
+def task_reward(task: str, model: Any) -> TaskReward:
+    """The reward of ``task`` for the episode whose model is ``model``."""
+    if task not in REWARDS:
+        raise UnknownNameError("dmc task", task, list(PLANNERS))
+    return REWARDS[task](model)
 
 
 def interpolation_matrix(horizon: int, knots: int) -> np.ndarray:
@@ -287,7 +339,7 @@ class DMCPlannerExpert:
         if self._model is not env.model:
             self._model = env.model
             self._datas = [mujoco.MjData(env.model) for _ in range(max(1, self.config.threads))]
-        self.reward = TaskReward(self.task, env.model)
+        self.reward = task_reward(self.task, env.model)
         self._rng = np.random.default_rng(env.seed)
         self._nu = int(env.model.nu)
         self._nsub = int(env.n_sub_steps)

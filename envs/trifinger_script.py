@@ -1,4 +1,10 @@
-"""Scripted fingertip experts for the TriFinger tasks (CortexBench's demos are downloads; these are made here).
+"""The scripted fingertip controller of the TriFinger tasks: the expert that records the demos, and
+what makes each move_cube episode's goal.
+
+It lives beside the env, not among the other suites' experts, because the env needs it: a
+move_cube goal is where this script carries the cube from the episode's start (CortexBench's
+goals are the final cube positions of its demos). CortexBench's demos are downloads; these are
+made here.
 
 Both experts choose fingertip targets from the cube's pose, pass them through the
 fingertip inverse kinematics (``robot_properties_fingers.Kinematics.inverse_kinematics``,
