@@ -554,9 +554,9 @@ def load_cortexbench_demos(root: Path, task: str, camera: str) -> Any:
             raise EvalkitError(f"{path}: path {i} init_state_dict lacks {', '.join(lacking)}")
         if images.dtype != np.uint8:
             images = np.clip(images, 0, 255).astype(np.uint8)
-        ep = ExternalEpisode(np.ascontiguousarray(images), proprio.copy(), actions, i)
-        ep.init_state_dict = {k: np.asarray(v) for k, v in init.items()}
-        ep.rewards = np.asarray(p["rewards"], dtype=np.float64)
+        ep = ExternalEpisode(np.ascontiguousarray(images), proprio.copy(), actions, i,
+                             init_state_dict={k: np.asarray(v) for k, v in init.items()},
+                             rewards=np.asarray(p["rewards"], dtype=np.float64))
         episodes.append(ep)
     sha = sha256_file(path)
     log.info("read %d CortexBench Adroit demo paths from %s (sha256 %s)", len(episodes), path, sha[:12])

@@ -390,14 +390,14 @@ class FrankaKitchenSuite(Suite):
     def benchmark_tag(self) -> str:
         """E.g. ``kitchen-r3m5v3-gymrobotics1.4.2-assets-mujoco3.3.0``.
 
-        Names what differs from the original (mj_envs kitchen v3 on mujoco-py): the
-        rebuilt tasks (``r3m5``: R3M's five tasks, reset noise, success rule, cameras,
-        noise-free proprioception, the kettle's free joint scored as the original's six
-        joints; ``v2``: actions scaled by the original's +-2 pi rad/s, where v1 used +-2; ``v3``:
-        the robot starts from the original's start pose, its keyframe 1 with open fingers, where
-        v1 and v2 started from this model's keyframe 0), the
-        Gymnasium-Robotics kitchen assets and their version, and the MuJoCo version. Render
-        settings and resolution are named by the run's benchmark id.
+        Names what differs from the original (mj_envs kitchen v3 on mujoco-py): the rebuilt
+        tasks (``r3m5``: R3M's five tasks, reset noise, success rule, cameras, noise-free
+        proprioception, the kettle's free joint scored as the original's six joints, actions
+        scaled by the original's +-2 pi rad/s, the robot starting from the original's start
+        pose), their revision (``v3``; records with another revision were made by other task
+        code and are never reported together with these), the Gymnasium-Robotics kitchen
+        assets and their version, and the MuJoCo version. Render settings and resolution are
+        named by the run's benchmark id.
         """
         v = self.versions()
         return f"kitchen-r3m5v3-gymrobotics{v['gymnasium-robotics']}-assets-mujoco{v['mujoco']}"

@@ -652,10 +652,8 @@ def load_cortexbench_demos(root: Path, task: str, camera: str = "image_60") -> A
             raise EvalkitError(f"{path}: {len(ft)} fingertip rows, {len(act)} actions, {len(img)} images")
         if img.dtype != np.uint8:
             img = np.clip(img, 0, 255).astype(np.uint8)
-        ep = ExternalEpisode(np.ascontiguousarray(img[:-1]), TRAJ_SCALE * ft[:-1, :9],
-                             TRAJ_SCALE * act[:-1, :adim], i)
-        ep.goal_frame = np.ascontiguousarray(img[-1])
-        episodes.append(ep)
+        episodes.append(ExternalEpisode(np.ascontiguousarray(img[:-1]), TRAJ_SCALE * ft[:-1, :9],
+                                        TRAJ_SCALE * act[:-1, :adim], i, goal_frame=np.ascontiguousarray(img[-1])))
         h.update(path.read_bytes())
     log.info("read %d CortexBench TriFinger demos for %s from %s", len(episodes), task, root)
     return ExternalDemoSet("cortexbench-trifinger", Path(root), h.hexdigest(), episodes, len(episodes))

@@ -31,12 +31,27 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class ExternalEpisode:
-    """One external demonstration: its frames, proprioception and actions."""
+    """One external demonstration: its frames, proprioception and actions, and what some files add.
+
+    Attributes:
+        frames: ``uint8 [T, H, W, 3]``.
+        proprio: ``float32 [T, P]``.
+        actions: ``[T, A]``.
+        index: Its position in the file.
+        goal_frame: The episode's goal image ``uint8 [H, W, 3]`` (goal-conditioned tasks: TriFinger
+            move_cube's last demo frame), else ``None``.
+        init_state_dict: The simulator's start state as the file stores it (mj_envs'
+            ``init_state_dict``: Adroit), else ``None``.
+        rewards: The per-step rewards the file stores, else ``None``.
+    """
 
     frames: np.ndarray
     proprio: np.ndarray
     actions: np.ndarray
     index: int
+    goal_frame: np.ndarray | None = None
+    init_state_dict: dict[str, np.ndarray] | None = None
+    rewards: np.ndarray | None = None
 
 
 @dataclass

@@ -55,9 +55,9 @@ class Evaluator:
             one per usable core (at most one per environment). The episodes are the same either way.
         device: Torch device of the policy.
         progress: Show a progress bar.
-        film: Keep the frames of the first ``film`` episodes of every :meth:`evaluate`
-            call in :attr:`films` (episode index -> ``uint8 [T, H, W, 3]``), for videos.
-            0 (the default) keeps none and costs nothing.
+        video_episodes: Keep the frames of the first ``video_episodes`` episodes of every
+            :meth:`evaluate` call in :attr:`video_frames` (episode index -> ``uint8 [T, H, W, 3]``),
+            for videos. 0 (the default) keeps none and costs nothing.
     """
 
     suite: Suite
@@ -69,9 +69,9 @@ class Evaluator:
     num_workers: int | None = 0
     device: str = "cpu"
     progress: bool = True
-    film: int = 0
+    video_episodes: int = 0
     times: RolloutTimes = field(default_factory=RolloutTimes)
-    films: dict[int, np.ndarray] = field(default_factory=dict)
+    video_frames: dict[int, np.ndarray] = field(default_factory=dict)
     _envs: LocalEnvs | WorkerEnvs | None = None
 
     def _pool(self, n: int) -> LocalEnvs | WorkerEnvs:
@@ -114,7 +114,7 @@ class Evaluator:
         spec = self.suite.task_spec(self.task)
         policy.eval()
         results: list[dict[str, Any]] = []
-        self.films = {}
+        self.video_frames = {}
         chunk = max(1, min(self.num_envs, len(seeds)))
         total = len(seeds) * spec.horizon
         bar = progress_bar(total=total, desc=f"rollouts {label}", unit="step", enabled=self.progress, leave=False)
@@ -150,8 +150,8 @@ class Evaluator:
             self.times.embed += t() - t1
         steps: list[list[StepResult]] = [[] for _ in seeds]
         history: torch.Tensor | None = None
-        filmed = [j for j in range(len(seeds)) if first + j < self.film and not state_oracle]
-        reels: dict[int, list[np.ndarray]] = {j: [] for j in filmed}
+        kept: dict[int, list[np.ndarray]] = {j: [] for j in range(len(seeds))
+                                             if first + j < self.video_episodes and not state_oracle}
         alive = list(range(len(seeds)))  # episodes still running (all, unless one says done)
         for step in range(spec.horizon):
             if not alive:
@@ -163,8 +163,8 @@ class Evaluator:
                 emb = torch.from_numpy(seen.observations).float()
             else:
                 for row, j in enumerate(alive):
-                    if j in reels:
-                        reels[j].append(seen.pixels[row])
+                    if j in kept:
+                        kept[j].append(seen.pixels[row])
                 t1 = t()
                 emb = self.backbone.embed(torch.from_numpy(seen.pixels).permute(0, 3, 1, 2))
             require_finite(emb.numpy(), f"{'observations' if state_oracle else 'embeddings'} at step {step} of "
@@ -196,8 +196,8 @@ class Evaluator:
                 if ended:
                     bar.update(len(ended) * (spec.horizon - step - 1))
                     alive = [j for j in alive if j not in ended]
-        for j, reel in reels.items():
-            self.films[first + j] = np.stack(reel)
+        for j, frames in kept.items():
+            self.video_frames[first + j] = np.stack(frames)
         out = []
         for s, ep_steps in zip(seeds, steps):
             metrics = self.suite.episode_metrics(ep_steps, task=self.task)

@@ -220,7 +220,7 @@ def external_goal_embeddings(spec: CellSpec, demos: Any) -> list[np.ndarray]:
 
     out = []
     for ep in demos.episodes:
-        goal = getattr(ep, "goal_frame", None)
+        goal = ep.goal_frame
         if goal is None:
             raise EvalkitError(f"{spec.suite.name}/{spec.task} needs a goal image per demo; "
                                f"external episode {ep.index} has none")
@@ -355,7 +355,7 @@ def train_and_evaluate(spec: CellSpec, data: TrainingData, times: dict[str, floa
                           num_envs=spec.num_envs or spec.protocol.eval.episodes, num_workers=spec.num_workers,
                           device=spec.device,
                           progress=spec.progress,
-                          film=int(spec.video.get("episodes", 1)) if spec.video.get("enabled") else 0)
+                          video_episodes=int(spec.video.get("episodes", 1)) if spec.video.get("enabled") else 0)
     evaluations: list[dict[str, Any]] = []
     run_name = cell_id(spec.cell())
     scalars = run_logger(spec.loggers, run_name, spec.results_dir, spec.resolved_config)
@@ -374,7 +374,7 @@ def train_and_evaluate(spec: CellSpec, data: TrainingData, times: dict[str, floa
         times["rollout"] += time.perf_counter() - t
         scalars.scalars({f"eval/{m}": res[m] for m in suite.metrics}, unit)
         if videos is not None:
-            videos.add(unit, res, evaluator.films)
+            videos.add(unit, res, evaluator.video_frames)
         log.info("%s %s %d: %s", task, unit_name, unit, ", ".join(f"{m}={res[m]:.3f}" for m in suite.metrics))
 
     try:

@@ -65,7 +65,7 @@ def _metric_tag(value: float) -> str:
 
 @dataclass
 class VideoKeeper:
-    """Keeps the filmed episodes of the best and the latest evaluation, writes them at the end.
+    """Keeps the recorded episodes of the best and the latest evaluation, writes them at the end.
 
     Args:
         folder: Where the files go.
@@ -82,16 +82,16 @@ class VideoKeeper:
     latest: tuple[float, int, list[dict[str, Any]]] | None = None
     written: list[Path] = field(default_factory=list)
 
-    def add(self, at: int, result: dict[str, Any], films: dict[int, np.ndarray]) -> None:
-        """Take the films (episode index -> frames) of the evaluation at unit ``at``."""
-        eps = [{**result["episodes"][j], "index": j, "frames": f} for j, f in sorted(films.items())]
+    def add(self, at: int, result: dict[str, Any], frames: dict[int, np.ndarray]) -> None:
+        """Take the recorded frames (episode index -> ``[T, H, W, 3]``) of the evaluation at unit ``at``."""
+        eps = [{**result["episodes"][j], "index": j, "frames": f} for j, f in sorted(frames.items())]
         entry = (float(result[self.metric]), at, eps)
         self.latest = entry
         if self.best is None or entry[0] > self.best[0]:  # the first evaluation reaching the maximum
             self.best = entry
 
     def write(self) -> list[Path]:
-        """Write the best and the final evaluation's films; returns the files."""
+        """Write the best and the final evaluation's videos; returns the files."""
         for label, entry in (("best", self.best), ("final", self.latest)):
             if entry is None:
                 continue

@@ -49,7 +49,7 @@ def _evaluate(suite_name: str, task: str, backbone_name: str, num_workers: int, 
     policy = (WobblingPolicy if task == "pen" else BCPolicy)(embed_dim, spec.proprio_dim, spec.action_dim,
                                                           BCPolicyConfig())
     evaluator = Evaluator(suite, task, suite.default_camera, render, backbone, num_envs=len(seeds),
-                          num_workers=num_workers, film=1)
+                          num_workers=num_workers, video_episodes=1)
     try:
         return evaluator.evaluate(policy, seeds, stop_on_done=True), evaluator
     finally:
@@ -68,8 +68,8 @@ def test_worker_rollouts_equal_in_process_rollouts(suite_name, task, backbone_na
     assert ev0.times.workers == 0 and ev2.times.workers == 2
     assert ev2.times.sim > 0 and ev2.times.wait > 0
     if backbone_name != "state":
-        assert sorted(ev2.films) == sorted(ev0.films) == [0]
-        np.testing.assert_array_equal(ev2.films[0], ev0.films[0])  # the same frames came back
+        assert sorted(ev2.video_frames) == sorted(ev0.video_frames) == [0]
+        np.testing.assert_array_equal(ev2.video_frames[0], ev0.video_frames[0])  # the same frames came back
         assert [ep["steps"] for ep in serial["episodes"]] == [59, 59, 59]  # ended on done: not rendered on
 
 
