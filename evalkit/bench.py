@@ -1,4 +1,4 @@
-"""``python -m evalkit bench {render,embed} [key=value ...]``: speed figures measured side by side.
+"""``python -m evalkit bench {render,embed,loop} [key=value ...]``: speed figures measured side by side.
 
 Each benchmark runs the variants it compares in one process, one after the other on the
 same input, and prints their figures and the ratio between them, so a claim such as
@@ -38,12 +38,17 @@ benchmarks:
           [width=224] [height=224] [offsamples=4 (of the defaults variant)] [backend=egl|osmesa] [seed=0]
   embed   images/s of a backbone in fp32 and bf16, and their embeddings' cosine similarity:
           [backbone=random_vit_s16] [weights=random|<path>] [images=64] [batch=32] [seed=0]
+  loop    env-steps/s of closed-loop evaluation, an eai-vc/R3M-style loop against evalkit's rollouts
+          (fp32 with 0, 1, 2 worker processes, and bf16): [suite=metaworld] [task=button-press-topdown]
+          [camera=<name>] [backbone=random_vit_s16] [weights=random|<path>] [episodes=4] [steps=25]
+          [workers=[0,1,2]] [backend=egl] [seed=0]
 
 Values are read as for run (Hydra's grammar): suite=a,b or suite=[a,b] is a list.
 
 examples:
   python -m evalkit bench render suite=franka_kitchen frames=20
   python -m evalkit bench embed backbone=random_vit_s16 images=64
+  python -m evalkit bench loop suite=metaworld task=button-press-topdown
 """
 
 MUJOCO_DEFAULT_OFFSAMPLES = 4
@@ -254,7 +259,11 @@ def main(args: list[str]) -> int:
         lines = bench_render(rest)
     elif benchmark == "embed":
         lines = bench_embed(rest)
+    elif benchmark == "loop":
+        from evalkit.bench_loop import bench_loop
+
+        lines = bench_loop(rest)
     else:
-        raise UnknownNameError("benchmark", benchmark, ("render", "embed"))
+        raise UnknownNameError("benchmark", benchmark, ("render", "embed", "loop"))
     print("\n".join(lines), flush=True)
     return 0

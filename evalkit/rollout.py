@@ -55,6 +55,8 @@ class Evaluator:
             one per usable core (at most one per environment). The episodes are the same either way.
         device: Torch device of the policy.
         progress: Show a progress bar.
+        max_steps: End every episode after at most this many steps (``None``: the task's
+            horizon); for benchmarks, which time a fixed number of steps.
         video_episodes: Keep the frames of the first ``video_episodes`` episodes of every
             :meth:`evaluate` call in :attr:`video_frames` (episode index -> ``uint8 [T, H, W, 3]``),
             for videos. 0 (the default) keeps none and costs nothing.
@@ -69,6 +71,7 @@ class Evaluator:
     num_workers: int | None = 0
     device: str = "cpu"
     progress: bool = True
+    max_steps: int | None = None
     video_episodes: int = 0
     times: RolloutTimes = field(default_factory=RolloutTimes)
     video_frames: dict[int, np.ndarray] = field(default_factory=dict)
@@ -116,7 +119,7 @@ class Evaluator:
         results: list[dict[str, Any]] = []
         self.video_frames = {}
         chunk = max(1, min(self.num_envs, len(seeds)))
-        total = len(seeds) * spec.horizon
+        total = len(seeds) * self._horizon(spec)
         bar = progress_bar(total=total, desc=f"rollouts {label}", unit="step", enabled=self.progress, leave=False)
         try:
             for i in range(0, len(seeds), chunk):
@@ -132,6 +135,9 @@ class Evaluator:
             summary[m] = float(np.mean([r[m] for r in results]))
         summary["episodes"] = results
         return summary
+
+    def _horizon(self, spec: Any) -> int:
+        return min(spec.horizon, self.max_steps) if self.max_steps else spec.horizon
 
     def _run_batch(self, policy: BCPolicy, seeds: list[int], spec: Any, bar: Any,
                    first: int = 0, stop_on_done: bool = True) -> list[dict[str, Any]]:
@@ -153,7 +159,8 @@ class Evaluator:
         kept: dict[int, list[np.ndarray]] = {j: [] for j in range(len(seeds))
                                              if first + j < self.video_episodes and not state_oracle}
         alive = list(range(len(seeds)))  # episodes still running (all, unless one says done)
-        for step in range(spec.horizon):
+        horizon = self._horizon(spec)
+        for step in range(horizon):
             if not alive:
                 break
             t0 = t()
@@ -183,7 +190,7 @@ class Evaluator:
                                  proprio.to(self.device) if proprio is not None else None).cpu().numpy()
             require_finite(actions, f"policy actions at step {step} of {self.suite.name}/{self.task} rollouts")
             t3 = t()
-            results = envs.step(alive, actions, more=step + 1 < spec.horizon, stop_on_done=stop_on_done)
+            results = envs.step(alive, actions, more=step + 1 < horizon, stop_on_done=stop_on_done)
             for j, result in zip(alive, results):
                 steps[j].append(result)
             t4 = t()
@@ -194,7 +201,7 @@ class Evaluator:
             if stop_on_done:
                 ended = [j for j in alive if steps[j][-1].done]
                 if ended:
-                    bar.update(len(ended) * (spec.horizon - step - 1))
+                    bar.update(len(ended) * (horizon - step - 1))
                     alive = [j for j in alive if j not in ended]
         for j, frames in kept.items():
             self.video_frames[first + j] = np.stack(frames)

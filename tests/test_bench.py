@@ -114,3 +114,20 @@ def test_report_and_bench_read_arguments_with_the_grammar_of_run():
     for call in (lambda: parse_args(["results_dr=x"]), lambda: check_keys(["results_dr=x"])):
         with pytest.raises(UnknownKeyError, match=r"unknown key 'results_dr' \(did you mean 'results_dir'\?\)"):
             call()
+
+
+@pytest.mark.sim
+def test_bench_loop_measures_the_naive_loop_and_evalkits_side_by_side(gl_backend):
+    pytest.importorskip("metaworld")
+    from evalkit.bench_loop import bench_loop
+
+    lines = bench_loop(["backbone=tiny_test", "episodes=2", "steps=2", "workers=[0,1]", f"backend={gl_backend}"])
+    header, *rows = _rows(lines)
+    assert header[:5] == ["loop", "precision", "workers", "env-steps/s", "x naive"]
+    assert [(r[0].split(" ")[0], r[1], r[2]) for r in rows] == [
+        ("naive", "fp32", "-"), ("evalkit", "fp32", "0"), ("evalkit", "fp32", "1"), ("evalkit", "bf16", "1")]
+    rates = [float(r[3]) for r in rows]
+    assert all(rate > 0 for rate in rates) and float(rows[0][4]) == 1.0
+    for r in rows[1:]:
+        assert float(r[4]) == pytest.approx(float(r[3]) / rates[0], rel=0.02, abs=0.01)
+    assert any(ln.startswith("evalkit fp32 (best) / naive: ") for ln in lines)
