@@ -14,13 +14,8 @@ import pytest
 
 from evalkit.envs import make_suite
 from evalkit.envs.base import StepResult
-from evalkit.envs.trifinger import (
-    CUBE_HALF_WIDTH,
-    STATE_SIZE,
-    load_cortexbench_demos,
-    move_scaled_success,
-    reach_scaled_success,
-)
+from evalkit.envs.trifinger import CUBE_HALF_WIDTH, STATE_SIZE, move_scaled_success, reach_scaled_success
+from evalkit.envs.trifinger_demos import load_cortexbench_demos
 from evalkit.errors import EvalkitError, UnknownNameError
 from evalkit.render import RenderSettings
 
