@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import pickle
 from pathlib import Path
 from typing import Any
 
@@ -45,20 +44,15 @@ def load_cortexbench_demos(root: Path, task: str, camera: str) -> Any:
     """
     if camera != "vil_camera":
         raise EvalkitError(f"CortexBench's Adroit demo frames come from vil_camera, not {camera!r}")
+    from evalkit.external_demos import read_cortexbench_paths
     from evalkit.fileio import sha256_file
 
     ExternalDemoSet, ExternalEpisode = _external_classes()
     info = TASKS[task]
     path = cortexbench_pickle_path(root, task)
-    with open(path, "rb") as f:
-        paths = pickle.load(f)  # noqa: S301 - CortexBench's format is a pickle; see the docstring
-    if not isinstance(paths, (list, tuple)) or not paths:
-        raise EvalkitError(f"{path}: expected a non-empty list of paths, got {type(paths).__name__}")
+    paths = read_cortexbench_paths(path, ("images", "actions", "rewards", "env_infos", "init_state_dict"))
     episodes = []
     for i, p in enumerate(paths):
-        missing = [k for k in ("images", "actions", "rewards", "env_infos", "init_state_dict") if k not in p]
-        if missing:
-            raise EvalkitError(f"{path}: path {i} lacks {', '.join(missing)}")
         images = np.asarray(p["images"])
         actions = np.asarray(p["actions"], dtype=np.float32)
         infos = p["env_infos"]

@@ -55,7 +55,6 @@ act), the ``internal_state`` CortexBench's pickles carry.
 from __future__ import annotations
 
 import logging
-import pickle
 from pathlib import Path
 from typing import Any, ClassVar, Sequence
 
@@ -293,23 +292,15 @@ def load_cortexbench_demos(root: Path, task: str, camera: str, action_dim: int) 
         EvalkitError: missing file, a camera other than ``camera0``, wrong layout, or
             inconsistent lengths.
     """
-    from evalkit.external_demos import ExternalDemoSet, ExternalEpisode
+    from evalkit.external_demos import ExternalDemoSet, ExternalEpisode, read_cortexbench_paths
     from evalkit.fileio import sha256_file
 
     if camera != "camera0":
         raise EvalkitError(f"CortexBench's DMC demos were rendered from camera 0 (camera0), not {camera!r}")
     path = cortexbench_pickle_path(root, task)
-    with open(path, "rb") as f:
-        paths = pickle.load(f)  # noqa: S301 - CortexBench's format is a pickle; see the docstring
-    if not isinstance(paths, (list, tuple)) or not paths:
-        raise EvalkitError(f"{path}: expected a non-empty list of paths, got {type(paths).__name__}")
+    paths = read_cortexbench_paths(path, ("images", "actions", "rewards", "env_infos"))
     episodes = []
     for i, p in enumerate(paths):
-        if not isinstance(p, dict):
-            raise EvalkitError(f"{path}: path {i} is a {type(p).__name__}, expected a dict")
-        missing = [k for k in ("images", "actions", "rewards", "env_infos") if k not in p]
-        if missing:
-            raise EvalkitError(f"{path}: path {i} lacks {', '.join(missing)}")
         images = np.asarray(p["images"])
         actions = np.asarray(p["actions"], dtype=np.float32)
         rewards = np.asarray(p["rewards"], dtype=np.float64).reshape(-1)

@@ -90,6 +90,29 @@ class ExternalDemoSet:
         }
 
 
+
+def read_cortexbench_paths(path: Path, keys: Sequence[str]) -> list[dict[str, Any]]:
+    """A CortexBench demo pickle (Adroit, DMC): a non-empty list of path dicts, each holding ``keys``.
+
+    The format is a pickle (unpickling can run code: only read files from where you got the
+    benchmark's data); everything else is checked here, naming the file and the path.
+
+    Raises:
+        EvalkitError: not a list of dicts, or a path without one of ``keys``.
+    """
+    with open(path, "rb") as f:
+        paths = pickle.load(f)  # noqa: S301 - CortexBench's format is a pickle; see the docstring
+    if not isinstance(paths, (list, tuple)) or not paths:
+        raise EvalkitError(f"{path}: expected a non-empty list of paths, got {type(paths).__name__}")
+    for i, p in enumerate(paths):
+        if not isinstance(p, dict):
+            raise EvalkitError(f"{path}: path {i} is a {type(p).__name__}, expected a dict")
+        missing = [k for k in keys if k not in p]
+        if missing:
+            raise EvalkitError(f"{path}: path {i} lacks {', '.join(missing)}")
+    return list(paths)
+
+
 def demo_file(root: Path, names: Sequence[str], what: str) -> Path:
     """``root`` itself if it is a file, else the first ``<root>/<name>.pickle`` that exists.
 

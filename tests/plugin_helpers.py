@@ -22,14 +22,19 @@ def install_example(name: str, root: Path) -> dict[str, Path]:
     src = root / "src"
     shutil.copytree(EXAMPLES / name, src, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
     site = root / "site"
+    pip_install_target(src, site)
+    return {"root": root, "src": src, "site": site}
+
+
+def pip_install_target(src: Path, site: Path) -> None:
+    """``pip install --target site src``, offline and without dependencies; asserts it succeeded."""
     env = {**os.environ, "PIP_DISABLE_PIP_VERSION_CHECK": "1", "PIP_NO_INPUT": "1"}
     proc = subprocess.run(
         [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index",
          "--quiet", "--target", str(site), str(src)],
         capture_output=True, text=True, env=env, timeout=TIMEOUT_S,
     )
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    return {"root": root, "src": src, "site": site}
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
 
 
 def plugin_env(plugin: dict[str, Path]) -> dict[str, str]:

@@ -25,6 +25,7 @@ import pytest
 
 from evalkit import _build_hook
 from evalkit.records import _git_commit, build_info, git_sha, record_path, write_record
+from plugin_helpers import pip_install_target
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMEOUT_S = 300
@@ -62,13 +63,7 @@ def installed(tmp_path_factory) -> dict[str, object]:
     with open(src / "README.md", "a") as f:  # a tracked file modified: the build is dirty
         f.write("\nlocal edit\n")
     site = root / "site"
-    env = {**os.environ, "PIP_DISABLE_PIP_VERSION_CHECK": "1", "PIP_NO_INPUT": "1"}
-    proc = subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index",
-         "--quiet", "--target", str(site), str(src)],
-        capture_output=True, text=True, env=env, timeout=TIMEOUT_S,
-    )
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    pip_install_target(src, site)
     return {"root": root, "src": src, "site": site, "sha": sha}
 
 
