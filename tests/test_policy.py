@@ -64,9 +64,10 @@ def test_each_suites_policy_starts_as_the_original(suite, source):
     from omegaconf import OmegaConf
 
     from evalkit.config import policy_config
+    from evalkit.envs import get_suite_class
 
     conf = resources.files("evalkit.conf")
-    name = OmegaConf.create(conf.joinpath(f"suite/{suite}.yaml").read_text())["policy"]
+    name = get_suite_class(suite).policy  # the policy the suite names (policy=auto)
     cfg = policy_config(OmegaConf.create(conf.joinpath(f"policy/{name}.yaml").read_text()))
     torch.manual_seed(0)
     p = BCPolicy(embed_dim=32, proprio_dim=4, action_dim=3, config=cfg)
