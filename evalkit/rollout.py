@@ -14,7 +14,7 @@ from evalkit.backbones.base import Backbone
 from evalkit.entries import require_finite
 from evalkit.errors import EvalkitError
 from evalkit.envs.base import StepResult, Suite
-from evalkit.policies.bc import BCPolicy
+from evalkit.policies.bc import BCPolicy, conditioning
 from evalkit.progress import progress as progress_bar
 from evalkit.render import RenderSettings
 from evalkit.workers import LocalEnvs, WorkerEnvs, resolve_num_workers
@@ -183,11 +183,10 @@ class Evaluator:
             else:
                 history[alive] = torch.cat([history[alive, 1:], emb[:, None]], dim=1)
             proprio = torch.from_numpy(seen.proprio).float() if seen.proprio is not None else None
-            if goals is not None:
-                proprio = goals[alive] if proprio is None else torch.cat([goals[alive], proprio], dim=1)
+            extra = conditioning(goals[alive] if goals is not None else None, proprio)
             with torch.inference_mode():
                 actions = policy(history[alive].to(self.device),
-                                 proprio.to(self.device) if proprio is not None else None).cpu().numpy()
+                                 extra.to(self.device) if extra is not None else None).cpu().numpy()
             require_finite(actions, f"policy actions at step {step} of {self.suite.name}/{self.task} rollouts")
             t3 = t()
             results = envs.step(alive, actions, more=step + 1 < horizon, stop_on_done=stop_on_done)

@@ -13,7 +13,7 @@ import torch
 
 from evalkit.config import EvalPoint, TrainConfig
 from evalkit.errors import EvalkitError
-from evalkit.policies.bc import BCPolicy, history_indices
+from evalkit.policies.bc import BCPolicy, conditioning, history_indices
 from evalkit.progress import progress as progress_bar
 
 log = logging.getLogger(__name__)
@@ -54,7 +54,7 @@ class BCDataset:
 
     def conditioning(self) -> torch.Tensor:
         """What the policy gets beside the frames: ``[goal embedding ++ proprio]`` (proprio alone without goals)."""
-        return self.proprio if self.goals is None else torch.cat([self.goals, self.proprio], dim=1)
+        return conditioning(self.goals, self.proprio)
 
     def __len__(self) -> int:
         return self.actions.shape[0]

@@ -66,6 +66,15 @@ def fuse_history(frames: torch.Tensor, fusion: str) -> torch.Tensor:
     return torch.cat([diffs.flatten(1), frames[:, -1]], dim=1)
 
 
+def conditioning(goals: torch.Tensor | None, proprio: torch.Tensor | None) -> torch.Tensor | None:
+    """What the policy gets beside the frame history, in its one order: ``[goal embedding ++
+    proprio]`` (``[N, G + P]``); either part may be absent (``None``: neither is there)."""
+    parts = [t for t in (goals, proprio) if t is not None]
+    if not parts:
+        return None
+    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
+
+
 def history_indices(episode_ends: torch.Tensor, history: int) -> torch.Tensor:
     """For each step of concatenated episodes, the indices of its ``history`` frames.
 
