@@ -139,8 +139,10 @@ def _worker_main(conn: Any, suite_name: str, task: str, render: RenderSettings, 
 
     shm = None
     try:
+        from evalkit.api import quiet_unused_notices
         from evalkit.envs import make_suite
 
+        quiet_unused_notices([suite_name])  # as the main process: no other suite's import-time notice
         suite = make_suite(suite_name)
         envs = {j: suite.make_env(task, render=render) for j in indices}
         if shm_name is not None:

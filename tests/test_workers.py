@@ -78,14 +78,17 @@ def test_num_workers_auto_is_one_per_core_at_most_one_per_env():
     assert 1 <= resolve_num_workers(None, 10) <= 10 and resolve_num_workers(None, 1) == 1
 
 
-def test_a_worker_that_fails_or_dies_is_named(gl_backend):
+def test_a_worker_that_fails_or_dies_is_named(gl_backend, capfd):
     suite = make_suite("franka_kitchen")
     suite.check_available()
     render = RenderSettings(width=32, height=32, backend=gl_backend)
+    capfd.readouterr()
     envs = WorkerEnvs(suite, "light_on", render, "left_cap2", True, num_envs=2, num_workers=2)
     try:
         envs.reset([0, 1])
         assert envs.inputs([0, 1]).pixels.shape == (2, 32, 32, 3)
+        seen = capfd.readouterr()
+        assert "Adroit" not in seen.out + seen.err  # a worker prints no other suite's import notice
         with pytest.raises(EvalkitError, match=r"rollout worker 0 .*environments 0-0\) failed while stepping: "
                                                r"EvalkitError: .*action must have 9 entries, got 2"):
             envs.step([0, 1], np.zeros((2, 2)), more=True, stop_on_done=True)
