@@ -22,6 +22,7 @@ it and its exit code. Either way no record is written.
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 import traceback
@@ -33,6 +34,8 @@ import numpy as np
 from evalkit.envs.base import StepResult, Suite, TaskEnv
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
+
+log = logging.getLogger(__name__)
 
 POLL_S = 1.0
 """How often a waiting main process checks that its workers are alive (seconds)."""
@@ -48,10 +51,28 @@ def usable_cores() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def can_spawn() -> bool:
+    """Whether this process can start spawned workers: its multiprocessing start method is one of
+    Python's own. A joblib (loky) sweep's worker has ``loky``, which a spawned child cannot set up;
+    there the environments are stepped in the job's own process (the launcher runs jobs in parallel)."""
+    return _start_method() in (None, "fork", "spawn", "forkserver")
+
+
+def _start_method() -> str | None:
+    import multiprocessing as mp
+
+    return mp.get_start_method(allow_none=True)
+
+
 def resolve_num_workers(num_workers: int | None, num_envs: int) -> int:
     """Worker processes for ``num_envs`` environments: ``None`` (auto) is one per usable core, at
-    most one per environment; ``0`` steps them in this process."""
+    most one per environment; ``0`` steps them in this process, as does a process that cannot
+    spawn workers (:func:`can_spawn`)."""
     wanted = usable_cores() if num_workers is None else int(num_workers)
+    if wanted > 0 and not can_spawn():
+        log.info("rollouts in this process: its multiprocessing start method (%s) cannot spawn workers",
+                 _start_method())
+        return 0
     return max(0, min(wanted, num_envs))
 
 

@@ -78,6 +78,14 @@ def test_num_workers_auto_is_one_per_core_at_most_one_per_env():
     assert 1 <= resolve_num_workers(None, 10) <= 10 and resolve_num_workers(None, 1) == 1
 
 
+def test_a_process_that_cannot_spawn_steps_in_process(monkeypatch):
+    """A joblib (loky) sweep's job: a spawned child cannot set up loky's start method."""
+    import multiprocessing
+
+    monkeypatch.setattr(multiprocessing, "get_start_method", lambda allow_none=False: "loky")
+    assert resolve_num_workers(None, 4) == 0 and resolve_num_workers(2, 4) == 0
+
+
 def test_a_worker_that_fails_or_dies_is_named(gl_backend, capfd):
     suite = make_suite("franka_kitchen")
     suite.check_available()
