@@ -500,6 +500,7 @@ class AdroitSuite(Suite):
     metrics: ClassVar[tuple[str, ...]] = ("success", "goal_steps")
     requires: ClassVar[tuple[str, ...]] = ("gymnasium_robotics",)
     packages: ClassVar[tuple[str, ...]] = ("gymnasium-robotics", "mujoco")
+    gym_name: ClassVar[str] = "Adroit"
     policy: ClassVar[str] = "cortexbench"  # BatchNorm1d + MLP (256, 256, 256) ReLU, 3-frame flare history
     protocols: ClassVar[dict[str, dict[str, Any]]] = {
         # eai-vc Adroit_BC_config.yaml: 100 demos, 100 epochs, evaluations every 5 with 25 episodes. The

@@ -205,6 +205,8 @@ class Suite(abc.ABC):
     import_notices: ClassVar[tuple[str, ...]] = ()
     """Keys of ``farama_notifications`` entries (notices printed when a simulator package is
     imported) that concern only this suite: commands that run none of its tasks drop them."""
+    gym_name: ClassVar[str] = ""
+    """The suite's part of its Gymnasium ids, ``evalkit/<gym_name>-<task>-v0`` (empty: :attr:`name`)."""
     policy: ClassVar[str] = "cortexbench"
     """The policy ``policy=auto`` selects for this suite (a name of the ``policy`` config group)."""
     protocols: ClassVar[Mapping[str, Mapping[str, Any]]] = {}

@@ -207,6 +207,7 @@ class DMCSuite(Suite):
     metrics: ClassVar[tuple[str, ...]] = ("score", "return")
     requires: ClassVar[tuple[str, ...]] = ("dm_control.suite",)
     packages: ClassVar[tuple[str, ...]] = ("dm-control", "mujoco")
+    gym_name: ClassVar[str] = "DMC"
     policy: ClassVar[str] = "cortexbench"  # BatchNorm1d + MLP (256, 256, 256) ReLU, 3-frame flare history
     protocols: ClassVar[dict[str, dict[str, Any]]] = {
         # eai-vc DMC_BC_config.yaml: 100 demos, 100 epochs, evaluations every 5 with 10 episodes; the seeds

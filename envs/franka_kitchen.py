@@ -358,6 +358,7 @@ class FrankaKitchenSuite(Suite):
     metrics: ClassVar[tuple[str, ...]] = ("success", "solved_steps")
     requires: ClassVar[tuple[str, ...]] = ("gymnasium_robotics",)
     packages: ClassVar[tuple[str, ...]] = ("gymnasium-robotics", "mujoco")
+    gym_name: ClassVar[str] = "FrankaKitchen"
     policy: ClassVar[str] = "r3m"  # R3M's FCNetwork: BatchNorm1d + MLP (256, 256) tanh, last Linear x1e-2
     protocols: ClassVar[dict[str, dict[str, Any]]] = {
         "paper": {  # R3M evaluation/r3meval: 20,000 steps, batch 32, Adam 1e-3, 50 rollouts per 1,000 steps

@@ -259,6 +259,7 @@ class MetaWorldSuite(Suite):
     metrics: ClassVar[tuple[str, ...]] = ("success", "success_any")
     requires: ClassVar[tuple[str, ...]] = ("metaworld",)
     packages: ClassVar[tuple[str, ...]] = ("metaworld", "mujoco")
+    gym_name: ClassVar[str] = "MetaWorld"
     policy: ClassVar[str] = "cortexbench"  # BatchNorm1d + MLP (256, 256, 256) ReLU, 3-frame flare history
     protocols: ClassVar[dict[str, dict[str, Any]]] = {
         "paper": {"demos": 25, "eval": {"episodes": 25}},

@@ -464,6 +464,7 @@ class TriFingerSuite(Suite):
     metrics: ClassVar[tuple[str, ...]] = ("scaled_success", "distance_cm")
     lower_is_better: ClassVar[tuple[str, ...]] = ("distance_cm",)
     packages: ClassVar[tuple[str, ...]] = ("trifinger-simulation", "pybullet")
+    gym_name: ClassVar[str] = "TriFinger"
     policy: ClassVar[str] = "trifinger"  # MLP (2000, 2000) ReLU, no batch norm, the embedding fed straight in
     protocols: ClassVar[dict[str, dict[str, Any]]] = {
         "paper": {  # trifinger_vc bc_default.yaml + task/reach_cube.yaml, as RSP's run_train.sh calls it

@@ -1,8 +1,8 @@
 """Every suite task as a Gymnasium environment: ``gymnasium.make("evalkit/FrankaKitchen-light_on-v0")``.
 
 Importing this module registers one id per task of every registered suite,
-``evalkit/<Suite>-<task>-v0`` (:data:`SUITE_IDS`: ``MetaWorld``, ``FrankaKitchen``, ``DMC``,
-``Adroit``, ``TriFinger``; a plug-in suite under its own name). Gymnasium 1.x loads no plug-in
+``evalkit/<Suite>-<task>-v0`` (each suite's :attr:`~evalkit.envs.Suite.gym_name`: ``MetaWorld``,
+``FrankaKitchen``, ``DMC``, ``Adroit``, ``TriFinger``; a plug-in suite without one under its name). Gymnasium 1.x loads no plug-in
 entry points, so either import it first or name it in the id, which makes Gymnasium import it:
 
     import gymnasium
@@ -36,17 +36,13 @@ from evalkit.envs import get_suite_class, list_suites
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
 
-SUITE_IDS = {"metaworld": "MetaWorld", "franka_kitchen": "FrankaKitchen", "dmc": "DMC", "adroit": "Adroit",
-             "trifinger": "TriFinger"}
-"""Suite name -> the name in its Gymnasium ids (a plug-in suite keeps its own)."""
-
 VERSION = 0
 """The ``-v<N>`` of every id; raised when an env's spaces or dynamics change."""
 
 
 def env_id(suite: str, task: str) -> str:
     """``evalkit/<Suite>-<task>-v0``."""
-    return f"evalkit/{SUITE_IDS.get(suite, suite)}-{task}-v{VERSION}"
+    return f"evalkit/{get_suite_class(suite).gym_name or suite}-{task}-v{VERSION}"
 
 
 class EvalkitEnv(gymnasium.Env):

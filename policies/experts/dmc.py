@@ -50,6 +50,7 @@ itself is bang-bang).
 
 from __future__ import annotations
 
+import abc
 import logging
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
@@ -123,7 +124,7 @@ SPIN_SHAPING_CAP = 3.0
 """``finger_spin``'s shaping rewards spinner speeds up to 3 x 15 rad/s (stored spin lasts longer)."""
 
 
-class TaskReward:
+class TaskReward(abc.ABC):
     """A task's dm_control reward, recomputed from rolled-out states and sensor readings; one
     subclass per task.
 
@@ -153,6 +154,7 @@ class TaskReward:
     def _bind(self, model: Any) -> None:
         """Read the addresses and model values the reward needs."""
 
+    @abc.abstractmethod
     def rewards(self, states: np.ndarray, sensors: np.ndarray) -> np.ndarray:
         """dm_control's reward for each state.
 
@@ -161,7 +163,6 @@ class TaskReward:
             sensors: ``[..., nsensordata]`` the sensor readings *of those states* (what
                 dm_control reads after its step).
         """
-        raise NotImplementedError
 
     def shaping(self, states: np.ndarray, sensors: np.ndarray) -> np.ndarray:
         """The planning-only shaping term (unweighted); zero for the dense tasks."""
