@@ -14,15 +14,12 @@ changes, and no YAML is needed.
 
 from __future__ import annotations
 
-import importlib
-import logging
 from collections.abc import Callable
-from importlib.metadata import entry_points
+from typing import Any
 
 from evalkit.envs.base import Suite, TaskEnv, TaskSpec, StepResult, Expert
 from evalkit.errors import EvalkitError, UnknownNameError
-
-log = logging.getLogger(__name__)
+from evalkit.plugins import load_modules
 
 ENTRY_POINT_GROUP = "evalkit.suites"
 """The entry-point group plug-in packages register suites in."""
@@ -71,16 +68,13 @@ def _load() -> None:
     if _loaded:
         return
     _loaded = True
-    for module in BUILTIN_MODULES:
-        importlib.import_module(module)
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        module, _, attr = ep.value.partition(":")
-        try:
-            mod = importlib.import_module(module.strip())
-            if attr and ep.name not in _REGISTRY:  # ``module:Class`` naming an undecorated class
-                register_suite(getattr(mod, attr.strip()), name=ep.name)
-        except Exception as exc:  # a broken plug-in must not break evalkit
-            log.warning("suite plug-in %s (%s) failed to load: %s", ep.name, ep.value, exc)
+
+    def undecorated(ep: Any, module: Any) -> None:  # ``module:Class`` naming a class not registered itself
+        attr = ep.value.partition(":")[2].strip()
+        if attr and ep.name not in _REGISTRY:
+            register_suite(getattr(module, attr), name=ep.name)
+
+    load_modules(BUILTIN_MODULES, ENTRY_POINT_GROUP, "suite", undecorated)
 
 
 def list_suites() -> list[str]:

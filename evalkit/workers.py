@@ -129,7 +129,7 @@ class LocalEnvs:
         t0 = time.perf_counter()
         reads = [_read(self.envs[j], self.camera, self.proprio) for j in alive]
         self.times["render"] += time.perf_counter() - t0
-        return _stack(reads)
+        return _inputs(reads)
 
     def step(self, alive: list[int], actions: np.ndarray, more: bool, stop_on_done: bool) -> list[StepResult]:
         """Step episode ``alive[i]`` with ``actions[i]`` (``more``, ``stop_on_done``: see :class:`WorkerEnvs`)."""
@@ -144,11 +144,15 @@ class LocalEnvs:
         self.envs.clear()
 
 
-def _stack(reads: list[tuple[Any, Any, Any]]) -> Inputs:
-    frames, obs, proprio = zip(*reads) if reads else ((), (), ())
-    return Inputs(pixels=np.stack(frames) if frames and frames[0] is not None else None,
-                  observations=np.stack(obs) if obs and obs[0] is not None else None,
-                  proprio=np.stack(proprio) if proprio and proprio[0] is not None else None)
+def _stack(rows: Any) -> np.ndarray | None:
+    """The rows stacked, or ``None`` where there are none (no frames, no observation, no proprio)."""
+    rows = list(rows)
+    return np.stack(rows) if rows and rows[0] is not None else None
+
+
+def _inputs(reads: list[tuple[Any, Any, Any]]) -> Inputs:
+    return Inputs(pixels=_stack(r[0] for r in reads), observations=_stack(r[1] for r in reads),
+                  proprio=_stack(r[2] for r in reads))
 
 
 # --- worker processes ----------------------------------------------------------------------------
@@ -332,10 +336,8 @@ class WorkerEnvs:
 
     def inputs(self, alive: list[int]) -> Inputs:
         pixels = self._frames[alive] if self._frames is not None else None  # fancy indexing: a copy
-        obs = [self._inputs[j][0] for j in alive]
-        prop = [self._inputs[j][1] for j in alive]
-        return Inputs(pixels=pixels, observations=np.stack(obs) if obs and obs[0] is not None else None,
-                      proprio=np.stack(prop) if prop and prop[0] is not None else None)
+        return Inputs(pixels=pixels, observations=_stack(self._inputs[j][0] for j in alive),
+                      proprio=_stack(self._inputs[j][1] for j in alive))
 
     def step(self, alive: list[int], actions: np.ndarray, more: bool, stop_on_done: bool) -> list[StepResult]:
         """Step episode ``alive[i]`` with ``actions[i]``; each worker then renders the next frame of

@@ -8,16 +8,13 @@ installed package adds backbones with no edit to evalkit.
 
 from __future__ import annotations
 
-import importlib
-import logging
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 from typing import Any, Callable
 
 from evalkit.backbones.base import Backbone
 from evalkit.errors import EvalkitError, UnknownNameError
+from evalkit.plugins import load_modules
 
-log = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "evalkit.backbones"
 _BUILTIN_MODULES = (
@@ -83,13 +80,7 @@ def _load_plugins() -> None:
     if _plugins_loaded:
         return
     _plugins_loaded = True
-    for module in _BUILTIN_MODULES:
-        importlib.import_module(module)
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        try:
-            importlib.import_module(ep.value.partition(":")[0])
-        except Exception as exc:  # a broken plug-in must not break evalkit
-            log.warning("backbone plug-in %s (%s) failed to import: %s", ep.name, ep.value, exc)
+    load_modules(_BUILTIN_MODULES, ENTRY_POINT_GROUP, "backbone")
 
 
 def list_backbones() -> list[str]:
