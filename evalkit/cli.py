@@ -71,7 +71,8 @@ main keys:
   protocol.<key>=<value> e.g. protocol.demos=10 protocol.eval.episodes=5 protocol.train.length=50
   render.width=/height=  render size in pixels, 16..4096 (default: the protocol's); render.backend=egl|osmesa
   num_envs=<int>         environments stepped together in rollouts (>= 1; default: all episodes at once)
-  num_workers=<int>      processes that step and render them (0: in this process; default: one per core)
+  num_workers=<int>      processes that record demos, re-render demo frames, step and render rollouts
+                         (0: in this process; default: one per core)
   results_dir=<dir>      where records go (default ./results); the caches live under $EVALKIT_HOME
   device=cpu|cuda  force=true  progress=true|false  video.enabled=true  loggers.tensorboard=true
   -m ... launcher=basic|joblib|slurm|submitit_local|ray   a sweep over comma-separated values
@@ -92,6 +93,7 @@ main keys:
   task=<name>            one task (default: every task of the suite)
   n=<int>                demonstrations to keep, >= 1 (default: the protocol's demo count)
   protocol=paper|quick   whose demo count n defaults to
+  num_workers=<int>      processes that record expert episodes (0: in this process; default: one per core)
 
 example:
   python -m evalkit demos suite=metaworld task=hammer n=25
@@ -178,7 +180,8 @@ def cmd_demos(cfg: Any) -> None:
         task_protocol = resolve_protocol(cfg.protocol, cfg.suite, explicit, task=task)
         n = int(cfg.n or task_protocol.demos)
         try:
-            demos = ensure_demos(suite, task, n, progress=_progress(cfg), noise=task_protocol.demo_noise)
+            demos = ensure_demos(suite, task, n, progress=_progress(cfg), noise=task_protocol.demo_noise,
+                                 num_workers=cfg.get("num_workers"))
             means = ", ".join(f"{m} {sum(e.metrics[m] for e in demos.episodes) / max(len(demos.episodes), 1):.4g}"
                               for m in suite.metrics)
             print(f"{suite.name}/{task}: expert success {len(demos.episodes)}/{demos.attempts} "

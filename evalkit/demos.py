@@ -11,13 +11,15 @@ kept episodes of a larger file are exactly the episodes of a smaller one.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import itertools
 import json
 import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterator
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -208,11 +210,14 @@ def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int, no
 
 
 def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | None = None,
-                 progress: bool = True, noise: float = 0.0) -> DemoSet:
+                 progress: bool = True, noise: float = 0.0, num_workers: int | None = 0) -> DemoSet:
     """The first ``n`` demos of ``task``, recording (or extending) the stored file as needed.
 
     ``noise``: the execution noise of :func:`record_episode` (``protocol.demo_noise``); demos
     with noise are stored under their own name (:func:`demo_expert_name`).
+    ``num_workers``: processes that record episodes (:class:`evalkit.demo_workers.DemoWorkers`;
+    ``None``: one per core; ``0`` or ``1``: in this process). The stored file is the same either
+    way: attempts are made and kept in seed order, and an episode depends only on its seed.
 
     Raises:
         EvalkitError: the expert kept fewer than ``n`` episodes in ``max_attempts_factor * n`` tries
@@ -227,22 +232,22 @@ def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | Non
         demos = load_demos(path) or DemoSet(suite.name, task, name, suite.benchmark_tag(), [], 0)
         if len(demos.episodes) >= n:
             return demos.head(n)
-        env = suite.make_env(task, render=None)
         t0 = time.perf_counter()
         limit = max_attempts_factor * n
-        bar = progress_bar(total=n, initial=len(demos.episodes), desc=f"demos {suite.name}/{task}",
-                           unit="demo", enabled=progress, leave=False)
-        try:
-            while len(demos.episodes) < n and demos.attempts < limit:
-                ep = record_episode(suite, env, expert, task, DEMO_SEED_BASE + demos.attempts, noise=noise)
-                demos.attempts += 1
-                if suite.keep_demo(ep.metrics):
-                    demos.episodes.append(ep)
-                    bar.update(1)
-                bar.set_postfix(success=f"{demos.success_rate:.2f}")
-        finally:
-            bar.close()
-            env.close()
+        with _recorder(suite, task, expert, noise, num_workers, n - len(demos.episodes)) as record:
+            episodes = record(itertools.count(DEMO_SEED_BASE + demos.attempts))
+            bar = progress_bar(total=n, initial=len(demos.episodes), desc=f"demos {suite.name}/{task}",
+                               unit="demo", enabled=progress, leave=False)
+            try:
+                while len(demos.episodes) < n and demos.attempts < limit:
+                    ep = next(episodes)
+                    demos.attempts += 1
+                    if suite.keep_demo(ep.metrics):
+                        demos.episodes.append(ep)
+                        bar.update(1)
+                    bar.set_postfix(success=f"{demos.success_rate:.2f}")
+            finally:
+                bar.close()
         save_demos(demos, path)
         log.info("%s/%s: expert kept %d of %d episodes (%.1f%%) in %.1fs", suite.name, task,
                  len(demos.episodes), demos.attempts, 100 * demos.success_rate, time.perf_counter() - t0)
@@ -252,6 +257,34 @@ def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | Non
                 f"{demos.attempts} episodes; {n} demos needed"
             )
         return demos.head(n)
+
+
+@contextlib.contextmanager
+def _recorder(suite: Suite, task: str, expert: Any, noise: float, num_workers: int | None,
+              wanted: int) -> Iterator[Callable[[Iterator[int]], Iterator[Episode]]]:
+    """A function from reset seeds to their expert episodes (in order), in this process or in a
+    pool of workers (:func:`demo_workers`)."""
+    workers = demo_workers(num_workers, wanted)
+    if workers:
+        from evalkit.demo_workers import DemoWorkers
+
+        with DemoWorkers(suite, task, workers, noise=noise) as pool:
+            yield lambda seeds: pool.run((("record", s) for s in seeds), describe=lambda s: f"seed {s}")
+        return
+    env = suite.make_env(task, render=None)
+    try:
+        yield lambda seeds: (record_episode(suite, env, expert, task, s, noise=noise) for s in seeds)
+    finally:
+        env.close()
+
+
+def demo_workers(num_workers: int | None, jobs: int) -> int:
+    """Worker processes for ``jobs`` demo episodes: as rollouts (:func:`evalkit.workers.resolve_num_workers`),
+    but ``0`` where that leaves one: a single worker would only add its start-up."""
+    from evalkit.workers import resolve_num_workers
+
+    workers = resolve_num_workers(num_workers, jobs)
+    return workers if workers >= 2 else 0
 
 
 def render_episode(env: Any, episode: Episode, camera: str, progress: bool = False) -> np.ndarray:
@@ -273,10 +306,18 @@ def frame_cache_path(suite: Suite, task: str, camera: str, render: RenderSetting
 
 
 def episode_frames(suite: Suite, env: Any, task: str, camera: str, render: RenderSettings, episode: Episode,
-                   cache: bool = True, progress: bool = False) -> np.ndarray:
-    """An episode's frames, from the frame cache or re-rendered (and cached when ``cache``)."""
+                   cache: bool = True, progress: bool = False,
+                   rendered: Callable[[], np.ndarray] | None = None) -> np.ndarray:
+    """An episode's frames, from the frame cache or re-rendered (and cached when ``cache``).
+
+    ``rendered``: gives the episode's frames rendered elsewhere (a demo worker,
+    :class:`evalkit.demo_workers.DemoWorkers`) instead of rendering them with ``env``.
+    """
+    def render_now() -> np.ndarray:
+        return np.asarray(rendered()) if rendered is not None else render_episode(env, episode, camera, progress)
+
     if not cache:
-        return render_episode(env, episode, camera, progress)
+        return render_now()
     path = frame_cache_path(suite, task, camera, render, episode)
     found = load_checked(path, finite=False)  # uint8 frames, verified against their checksum
     if found is not None and found.shape[0] == len(episode.states):
@@ -287,6 +328,6 @@ def episode_frames(suite: Suite, env: Any, task: str, camera: str, render: Rende
         found = load_checked(path, finite=False)
         if found is not None and found.shape[0] == len(episode.states):
             return found
-        frames = render_episode(env, episode, camera, progress)
+        frames = render_now()
         save_checked_npy(path, frames)
     return frames

@@ -19,7 +19,8 @@ import torch
 from evalkit.backbones.base import Backbone
 from evalkit.cache import EmbeddingCache
 from evalkit.config import EvalPoint, ProtocolConfig, protocol_differences
-from evalkit.demos import DemoSet, ensure_demos, episode_frames
+from evalkit.demo_workers import DemoFrames
+from evalkit.demos import DemoSet, demo_workers, ensure_demos, frame_cache_path
 from evalkit.entries import require_finite
 from evalkit.envs.base import Suite
 from evalkit.errors import EvalkitError
@@ -147,35 +148,39 @@ def demo_state_observations(spec: CellSpec, demos: DemoSet, times: dict[str, flo
 
 
 def demo_embeddings(spec: CellSpec, demos: DemoSet, cache: EmbeddingCache, times: dict[str, float]) -> list[np.ndarray]:
-    """Per-episode embeddings of the demos, from the cache or rendered and embedded now."""
+    """Per-episode embeddings of the demos, from the cache or rendered and embedded now (the
+    episodes to render are rendered ahead by ``num_workers`` demo workers while this process embeds)."""
     from evalkit.progress import progress as progress_bar
 
-    env = None
+    def missing(ep: Any) -> bool:
+        entry = cache.path(cache.key_data(spec.backbone, spec.suite, spec.task, spec.camera, spec.render, ep))
+        return not entry.exists() and not (spec.cache_frames and frame_cache_path(
+            spec.suite, spec.task, spec.camera, spec.render, ep).exists())
+
+    ahead = [ep for ep in demos.episodes if missing(ep)]
     out = []
     bar = progress_bar(demos.episodes, desc=f"demo embeddings {spec.task} [{spec.camera}]", unit="episode",
                        enabled=spec.progress, leave=False)
-    try:
-        for ep in bar:
-            def frames(ep=ep) -> np.ndarray:
-                nonlocal env
-                t0 = time.perf_counter()
-                if env is None:
-                    env = spec.suite.make_env(spec.task, render=spec.render)
-                f = np.asarray(episode_frames(spec.suite, env, spec.task, spec.camera, spec.render, ep,
-                                              cache=spec.cache_frames, progress=spec.progress))
-                times["render"] += time.perf_counter() - t0
-                return f
+    t0 = time.perf_counter()
+    with DemoFrames(spec.suite, spec.task, spec.camera, spec.render, spec.cache_frames, ahead,
+                    demo_workers(spec.num_workers, len(ahead)), progress=spec.progress) as source:
+        times["render"] += time.perf_counter() - t0  # the pool's start-up
+        try:
+            for ep in bar:
+                def frames(ep=ep) -> np.ndarray:
+                    t0 = time.perf_counter()
+                    f = np.asarray(source(ep))
+                    times["render"] += time.perf_counter() - t0  # with workers: the wait for them
+                    return f
 
-            t0 = time.perf_counter()
-            before = times["render"]
-            emb = cache.get_or_compute(spec.backbone, spec.suite, spec.task, spec.camera, spec.render, ep, frames)
-            times["embed"] += time.perf_counter() - t0 - (times["render"] - before)
-            out.append(emb)
-            bar.set_postfix(cached=cache.stats.hits, computed=cache.stats.computed)
-    finally:
-        bar.close()
-        if env is not None:
-            env.close()
+                t0 = time.perf_counter()
+                before = times["render"]
+                emb = cache.get_or_compute(spec.backbone, spec.suite, spec.task, spec.camera, spec.render, ep, frames)
+                times["embed"] += time.perf_counter() - t0 - (times["render"] - before)
+                out.append(emb)
+                bar.set_postfix(cached=cache.stats.hits, computed=cache.stats.computed)
+        finally:
+            bar.close()
     return out
 
 
@@ -309,7 +314,7 @@ def training_data(spec: CellSpec, times: dict[str, float]) -> TrainingData:
         times["embed"] = time.perf_counter() - t0
     else:
         demos = ensure_demos(suite, task, spec.protocol.demos, progress=spec.progress,
-                             noise=spec.protocol.demo_noise)
+                             noise=spec.protocol.demo_noise, num_workers=spec.num_workers)
         times["demos"] = time.perf_counter() - t0
         if state_oracle:  # the simulator's observation at every stored state; nothing rendered
             embeddings, goals = demo_state_observations(spec, demos, times), None  # the observation holds the goal
