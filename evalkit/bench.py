@@ -13,7 +13,9 @@ machine, and quote the machine with the figures.
   ``offsamples=`` sets it); frames per second of the render calls, of step + render, the ratio,
   and whether the frames vary (all-black frames are a known trap of headless rendering).
 - ``embed``: a backbone embedding the same seeded random images in fp32 and in bf16
-  autocast; images per second, the ratio, the cosine similarity between the fp32 and the
+  autocast, at batch 1 and at ``batch=``; images per second beside the matmul ceiling of the
+  backbone's own GEMM shapes in that precision (:mod:`evalkit.gemm_ceiling`) and the fraction
+  of it reached, the ratio, the cosine similarity between the fp32 and the
   bf16 embeddings (non-finite embeddings, e.g. from NaN weights, are an error, not a NaN cosine), a
   warning where bf16 is the slower one (a CPU without native bf16), and
   what ``precision=auto`` (the quick protocol's precision) picks on this machine and why.
@@ -36,8 +38,9 @@ benchmarks:
           [suite=<name>,...] (default: every MuJoCo-rendered suite whose simulator is installed)
           [task=<name>] [camera=<name>] [frames=20]
           [width=224] [height=224] [offsamples=4 (of the defaults variant)] [backend=egl|osmesa] [seed=0]
-  embed   images/s of a backbone in fp32 and bf16, and their embeddings' cosine similarity:
-          [backbone=random_vit_s16] [weights=random|<path>] [images=64] [batch=32] [seed=0]
+  embed   images/s of a backbone in fp32 and bf16 at batch 1 and at batch=, beside the matmul ceiling of
+          its own GEMM shapes, and the embeddings' cosine similarity:
+          [backbone=random_vit_s16] [weights=random|<path>] [images=64] [batch=32] [batch1_images=8] [seed=0]
   loop    env-steps/s of closed-loop evaluation, an eai-vc/R3M-style loop against evalkit's rollouts
           (fp32 with 0, 1, 2 worker processes, and bf16): [suite=metaworld] [task=button-press-topdown]
           [camera=<name>] [backbone=random_vit_s16] [weights=random|<path>] [episodes=4] [steps=25]
@@ -78,6 +81,7 @@ class EmbedArgs:
     weights: str = "random"
     images: int = 64
     batch: int = 32
+    batch1_images: int = 8  # images embedded one at a time for the batch-1 figures
     seed: int = 0
 
 
@@ -93,7 +97,8 @@ def parse(benchmark: str, args: list[str]) -> RenderArgs | EmbedArgs:
     if benchmark not in schemas:
         raise UnknownNameError("benchmark", benchmark, tuple(schemas))
     opts = parse_key_values(args, schemas[benchmark], f"bench {benchmark}")
-    minimum = {"frames": 1, "width": 1, "height": 1, "offsamples": 0, "images": 1, "batch": 1, "seed": 0}
+    minimum = {"frames": 1, "width": 1, "height": 1, "offsamples": 0, "images": 1, "batch": 1, "batch1_images": 1,
+               "seed": 0}
     for key, low in minimum.items():
         value = getattr(opts, key, None)
         if value is not None and value < low:
@@ -216,33 +221,64 @@ def bench_embed(args: list[str]) -> list[str]:
     model = create_backbone(name, weights=opts.weights, batch_size=batch)
     size = model.preprocessing.input_size
     images = torch.from_numpy(np.random.default_rng(seed).integers(0, 256, (n, 3, size, size), dtype=np.uint8))
-    results = {}
+    ones = min(n, opts.batch1_images)
+    results, rates = {}, {}
     for precision in ("fp32", "bf16"):
         model.precision = precision
-        model.embed(images[:batch])  # warm-up: allocator and kernels, not timed
-        t0 = time.perf_counter()
-        out = model.embed(images)
-        results[precision] = (n / (time.perf_counter() - t0), out)
-    for precision, (_, out) in results.items():  # NaN weights give NaN embeddings: a cosine of nan, not a figure
+        rates[precision, batch] = _images_per_s(model, images, batch)
+        results[precision] = model.embed(images)
+        rates[precision, 1] = _images_per_s(model, images[:ones], 1)
+    for precision, out in results.items():  # NaN weights give NaN embeddings: a cosine of nan, not a figure
         bad = ~torch.isfinite(out.float())
         if bool(bad.any()):
             rows = int(bad.reshape(bad.shape[0], -1).any(dim=1).sum())
             raise NonFiniteError(f"bench embed: backbone {name} (weights {model.weights.source}) gives non-finite "
                                  f"embeddings in {precision}: {rows} of {n} images embed to NaN or inf values; "
                                  f"no figures printed (check the weights)")
-    cos = torch.nn.functional.cosine_similarity(results["fp32"][1], results["bf16"][1], dim=1)
+    cos = torch.nn.functional.cosine_similarity(results["fp32"], results["bf16"], dim=1)
     lines = [f"embed benchmark: {name} ({model.arch}, weights {model.weights.source}), {n} seeded random "
-             f"uint8 images at {size}x{size}, batch {batch}, {torch.get_num_threads()} threads", "",
-             "| precision | images/s |", "|---|---|",
-             *(f"| {p} | {results[p][0]:.1f} |" for p in ("fp32", "bf16")), "",
-             f"bf16 embeds {results['bf16'][0] / results['fp32'][0]:.2f}x as many images/s as fp32; cosine "
-             f"similarity of the embeddings: min {cos.min().item():.6f}, mean {cos.mean().item():.6f}"]
+             f"uint8 images at {size}x{size} (batch 1: {ones}), {torch.get_num_threads()} threads, "
+             f"CPU capability {torch.backends.cpu.get_cpu_capability()}", "",
+             *_ceiling_table(model, images, rates, batch), "",
+             f"bf16 embeds {rates['bf16', batch] / rates['fp32', batch]:.2f}x as many images/s as fp32 at batch "
+             f"{batch}; cosine similarity of the embeddings: min {cos.min().item():.6f}, mean {cos.mean().item():.6f}"]
     chosen, probe = resolve_precision("auto", "cpu")
-    if results["bf16"][0] < results["fp32"][0]:
+    if rates["bf16", batch] < rates["fp32", batch]:
         lines.append(f"WARNING: bf16 is slower than fp32 on this CPU (capability "
                      f"{torch.backends.cpu.get_cpu_capability()}: no native bf16); run with precision=fp32")
     lines.append(f"precision=auto picks {chosen} here: {probe['reason']}")
     return lines
+
+
+def _images_per_s(model: Any, images: Any, batch: int) -> float:
+    """Images/s of ``model.embed`` over ``images`` in chunks of ``batch`` (after one untimed chunk)."""
+    model.batch_size = batch
+    model.embed(images[:batch])  # warm-up: allocator and kernels, not timed
+    t0 = time.perf_counter()
+    model.embed(images)
+    return len(images) / (time.perf_counter() - t0)
+
+
+def _ceiling_table(model: Any, images: Any, rates: dict[tuple[str, int], float], batch: int) -> list[str]:
+    """Measured images/s beside the matmul ceiling of the backbone's own GEMM shapes
+    (:mod:`evalkit.gemm_ceiling`), per precision, at batch 1 and at ``batch``."""
+    from evalkit.gemm_ceiling import ceiling, gemm_calls
+
+    lines = ["| precision | batch | images/s | GEMM ceiling images/s | fraction of the ceiling | "
+             "achieved GFLOP/s | ceiling GFLOP/s |", "|---|---|---|---|---|---|---|"]
+    for precision in ("fp32", "bf16"):
+        model.precision = precision
+        for b in sorted({1, batch}):
+            model.batch_size = b
+            calls = gemm_calls(model, images[:b])
+            top = ceiling(calls, b, precision)
+            rate = rates[precision, b]
+            lines.append(f"| {precision} | {b} | {rate:.1f} | {top.images_per_s:.1f} | "
+                         f"{rate / top.images_per_s:.0%} | {rate * top.flops / b / 1e9:.1f} | {top.gflops:.1f} |")
+    model.batch_size = batch
+    return lines + ["", "the ceiling: the forward pass's matrix products alone (mm, addmm, bmm, attention as its "
+                        "two products, convolutions as im2col GEMMs), each distinct shape timed on random "
+                        "operands and added up; everything else counted as free"]
 
 
 def main(args: list[str]) -> int:

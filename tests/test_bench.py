@@ -52,18 +52,54 @@ def test_bench_render_without_suite_covers_every_installed_mujoco_suite(gl_backe
 
 
 def test_bench_embed_compares_fp32_and_bf16_on_the_same_images():
-    lines = bench_embed(["backbone=tiny_test", "images=6", "batch=4"])
+    lines = bench_embed(["backbone=tiny_test", "images=6", "batch=4", "batch1_images=2"])
     header, *rows = _rows(lines)
-    assert header == ["precision", "images/s"] and [r[0] for r in rows] == ["fp32", "bf16"]
-    assert all(float(r[1]) > 0 for r in rows)
+    assert header == ["precision", "batch", "images/s", "GEMM ceiling images/s", "fraction of the ceiling",
+                      "achieved GFLOP/s", "ceiling GFLOP/s"]
+    assert [(r[0], r[1]) for r in rows] == [("fp32", "1"), ("fp32", "4"), ("bf16", "1"), ("bf16", "4")]
+    for r in rows:  # images/s, the ceiling, and the fraction is their ratio
+        rate, top = float(r[2]), float(r[3])
+        assert rate > 0 and top > 0
+        assert abs(float(r[4].rstrip("%")) - 100 * rate / top) <= 0.5 + 0.01 * 100 * rate / top
     ratio_line = next(ln for ln in lines if ln.startswith("bf16 embeds"))
     m = re.search(r"bf16 embeds ([0-9.]+)x .* min ([0-9.]+), mean ([0-9.]+)", ratio_line)
     assert m and float(m.group(1)) > 0
     assert 0.99 < float(m.group(2)) <= float(m.group(3)) <= 1.0 + 1e-6  # bf16 autocast keeps the embedding
     # it says what precision=auto picks here, and warns exactly when bf16 was the slower one
-    fp32, bf16 = (float(r[1]) for r in rows)
+    fp32, bf16 = (float(r[2]) for r in rows if r[1] == "4")
     assert re.fullmatch(r"precision=auto picks (fp32|bf16) here: bf16 GEMM .* GFLOP/s vs fp32 .*", lines[-1])
     assert any(ln.startswith("WARNING: bf16 is slower than fp32") for ln in lines) == (bf16 < fp32)
+
+
+@pytest.mark.parametrize("name", ["tiny_test", "random_vit_s16"])
+def test_the_ceiling_counts_every_matrix_product_of_the_forward_pass(name):
+    """The GEMMs recorded for the ceiling hold exactly the FLOPs PyTorch's own counter finds in the
+    same forward pass. The products of timm's fused attention are counted from its SDPA call; the
+    counter sees them only with the fused attention off (its matrix products then run one by one)."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from evalkit.backbones import create_backbone
+    from evalkit.gemm_ceiling import Gemm, ceiling, gemm_calls
+
+    model = create_backbone(name, weights="random", precision="fp32", batch_size=2)
+    size = model.preprocessing.input_size
+    images = torch.zeros(2, 3, size, size, dtype=torch.uint8)
+    calls = gemm_calls(model, images)
+    counter = FlopCounterMode(display=False)
+    for m in model.modules():
+        if hasattr(m, "fused_attn"):
+            m.fused_attn = False
+    with counter:
+        model.embed(images)
+    assert sum(g.flops for g in calls) == counter.get_total_flops() > 0
+    if name == "random_vit_s16":  # 12 blocks of qkv, attention's two products, proj, fc1, fc2; the patch conv
+        assert len(calls) == 12 * 6 + 1
+        assert Gemm(1, 2 * 197, 384, 1152) in calls and Gemm(1, 2 * 197, 384, 1536) in calls
+        assert Gemm(12, 197, 64, 197) in calls and Gemm(1, 2 * 196, 768, 384) in calls
+    else:
+        top = ceiling(calls, 2, "fp32")
+        assert top.seconds > 0 and top.shapes == len(set(calls)) and top.flops == counter.get_total_flops()
 
 
 def test_precision_auto_is_resolved_by_a_probe_and_recorded():
