@@ -93,38 +93,52 @@ def gemm_calls(model: Any, images: torch.Tensor) -> list[Gemm]:
 
 
 def _time(g: Gemm, dtype: torch.dtype, device: torch.device) -> float:
-    """Seconds of one ``g`` in ``dtype`` on ``device``."""
+    """Seconds of one ``g`` in ``dtype`` on ``device``: the faster of its two operand layouts.
+
+    The right operand is either stored ``[k, n]`` or, as an ``nn.Linear`` weight or ``K`` in
+    ``Q K^T``, stored ``[n, k]`` and read transposed. CPU kernels differ by up to ~8x between the
+    two (bf16 emulated on AVX2 runs only the transposed one through oneDNN), and a ceiling is the
+    best the machine does.
+    """
+    return min(_time_layout(g, dtype, device, transposed) for transposed in (False, True))
+
+
+def _time_layout(g: Gemm, dtype: torch.dtype, device: torch.device, transposed: bool) -> float:
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     gen = torch.Generator().manual_seed(0)
 
     def operands(rows: int) -> tuple[torch.Tensor, torch.Tensor]:
         a = torch.randn(g.batch, rows, g.k, generator=gen).to(device=device, dtype=dtype)
-        b = torch.randn(g.batch, g.k, g.n, generator=gen).to(device=device, dtype=dtype)
-        return a, b
+        if transposed:
+            b = torch.randn(g.batch, g.n, g.k, generator=gen).to(device=device, dtype=dtype).transpose(1, 2)
+        else:
+            b = torch.randn(g.batch, g.k, g.n, generator=gen).to(device=device, dtype=dtype)
+        return (a[0], b[0]) if g.batch == 1 else (a, b)
+
+    def rows_of(a: torch.Tensor) -> int:
+        return a.shape[-2]
 
     with torch.inference_mode():
-        rows = g.m
-        a, b = operands(min(rows, 64))  # a small probe: is a full call affordable?
-        torch.bmm(a, b)
+        a, b = operands(min(g.m, 64))  # a small probe: is a full call affordable?
+        torch.matmul(a, b)
         sync()
         t0 = time.perf_counter()
-        torch.bmm(a, b)
+        torch.matmul(a, b)
         sync()
-        per_row = (time.perf_counter() - t0) / a.shape[1]
-        if per_row * g.m > SLICE_SECONDS:
-            rows = max(64, int(SLICE_SECONDS / max(per_row, 1e-12)))
+        per_row = (time.perf_counter() - t0) / rows_of(a)
+        rows = g.m if per_row * g.m <= SLICE_SECONDS else max(64, int(SLICE_SECONDS / max(per_row, 1e-12)))
         a, b = operands(min(rows, g.m))
-        torch.bmm(a, b)  # warm-up at the timed shape
+        torch.matmul(a, b)  # warm-up at the timed shape
         sync()
         calls, t0 = 0, time.perf_counter()
         while True:
-            torch.bmm(a, b)
+            torch.matmul(a, b)
             sync()
             calls += 1
             elapsed = time.perf_counter() - t0
             if elapsed >= MIN_SECONDS:
                 break
-    return elapsed / calls * g.m / a.shape[1]
+    return elapsed / calls * g.m / rows_of(a)
 
 
 @dataclass

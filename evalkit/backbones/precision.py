@@ -31,7 +31,9 @@ def _time_gemm(dtype: torch.dtype, device: torch.device) -> float:
     m, k, n = _PROBE_SHAPE
     gen = torch.Generator().manual_seed(0)
     x = torch.randn(m, k, generator=gen).to(device=device, dtype=dtype)
-    w = torch.randn(k, n, generator=gen).to(device=device, dtype=dtype)
+    # stored [n, k] and read transposed, as nn.Linear's weight: the layout a ViT's GEMMs run in (on an
+    # AVX2 CPU, bf16 with a [k, n] operand takes a path ~8x slower than this one)
+    w = torch.randn(n, k, generator=gen).to(device=device, dtype=dtype).t()
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     with torch.inference_mode():
         x @ w  # warm-up: kernel selection and allocation
