@@ -174,6 +174,19 @@ def check_record(record: Any) -> list[str]:
                if k not in record]
     if missing:
         problems.append("missing " + ", ".join(f"'{k}'" for k in missing))
+    _check_cell(record, problems)
+    for k in ("benchmark_id", "primary_metric"):
+        if k in record:
+            _check_type(k, record[k], str, problems)
+    primary = record.get("primary_metric") if isinstance(record.get("primary_metric"), str) else None
+    _check_results(record, primary, problems)
+    _check_backbone(record, problems)
+    _check_extras(record, problems)
+    return problems
+
+
+def _check_cell(record: dict[str, Any], problems: list[str]) -> None:
+    """``cell``: an object with the string keys of a cell and an integer ``seed``."""
     cell = record.get("cell")
     if "cell" in record and _check_type("cell", cell, dict, problems):
         for k in ("suite", "task", "camera", "backbone", "protocol", "seed"):
@@ -181,10 +194,12 @@ def check_record(record: Any) -> list[str]:
                 problems.append(f"missing 'cell.{k}'")
             else:
                 _check_type(f"cell.{k}", cell[k], int if k == "seed" else str, problems)
-    for k in ("benchmark_id", "primary_metric"):
-        if k in record:
-            _check_type(k, record[k], str, problems)
-    primary = record.get("primary_metric") if isinstance(record.get("primary_metric"), str) else None
+
+
+def _check_results(record: dict[str, Any], primary: str | None, problems: list[str]) -> None:
+    """``highest`` and ``final`` (metrics, holding the ``primary`` metric), ``evaluations`` (a list of
+    objects whose metrics of ``highest`` and the primary one are checked) and ``highest_evaluation``
+    (an index into ``evaluations``, or null)."""
     for k in ("highest", "final"):
         if k in record:
             _check_metrics(k, record[k], problems)
@@ -203,6 +218,11 @@ def check_record(record: Any) -> list[str]:
     if hi is not None and _check_type("highest_evaluation", hi, int, problems) and isinstance(evals, list) \
             and not 0 <= hi < len(evals):
         problems.append(f"'highest_evaluation' is {hi}, not an index of the {len(evals)} evaluations")
+
+
+def _check_backbone(record: dict[str, Any], problems: list[str]) -> None:
+    """``backbone``: an object with a string ``weights_sha256`` and, where present, string (or null)
+    ``name``, ``arch`` and ``inputs``."""
     bb = record.get("backbone")
     if "backbone" in record and _check_type("backbone", bb, dict, problems):
         if "weights_sha256" not in bb:
@@ -212,6 +232,11 @@ def check_record(record: Any) -> list[str]:
         for k in ("name", "arch", "inputs"):
             if k in bb:
                 _check_type(f"backbone.{k}", bb[k], str, problems, optional=True)
+
+
+def _check_extras(record: dict[str, Any], problems: list[str]) -> None:
+    """Where present: ``policy``, ``config`` and ``demos`` (objects or null), ``demos.expert_success_rate``
+    (a number in [0, 1] or null) and ``created`` (a string or null)."""
     for k in ("policy", "config", "demos"):
         if k in record:
             _check_type(k, record[k], dict, problems, optional=True)
@@ -220,7 +245,6 @@ def check_record(record: Any) -> list[str]:
         problems.append(f"'demos.expert_success_rate' is {rate!r}, not a number in [0, 1]")
     if "created" in record:
         _check_type("created", record["created"], str, problems, optional=True)
-    return problems
 
 
 def read_records(results_dir: str | Path) -> tuple[list[tuple[Path, dict[str, Any]]], list[str]]:

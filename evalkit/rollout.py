@@ -141,19 +141,13 @@ class Evaluator:
 
     def _run_batch(self, policy: BCPolicy, seeds: list[int], spec: Any, bar: Any,
                    first: int = 0, stop_on_done: bool = True) -> list[dict[str, Any]]:
+        """Run the episodes of ``seeds`` side by side (the ``first``-th of the evaluation first) and
+        return their results; the frames of those among the first :attr:`video_episodes` are kept."""
         envs = self._pool(len(seeds))
         k = policy.config.history if policy.config.fusion != "none" else 1
         t = time.perf_counter
-        t0 = t()
-        envs.reset(seeds)
-        self.times.wait += t() - t0
+        goals = self._start_episodes(envs, seeds, spec)
         state_oracle = self.backbone.inputs == "state"
-        goals: torch.Tensor | None = None
-        if spec.goal_image and not state_oracle:  # one goal-image embedding per episode, put before the proprio
-            goal_frames = envs.goal_frames(len(seeds))
-            t1 = t()
-            goals = self.backbone.embed(torch.from_numpy(goal_frames).permute(0, 3, 1, 2)).float()
-            self.times.embed += t() - t1
         steps: list[list[StepResult]] = [[] for _ in seeds]
         history: torch.Tensor | None = None
         kept: dict[int, list[np.ndarray]] = {j: [] for j in range(len(seeds))
@@ -164,30 +158,13 @@ class Evaluator:
             if not alive:
                 break
             t0 = t()
-            seen = envs.inputs(alive)
-            if state_oracle:
-                t1 = t()
-                emb = torch.from_numpy(seen.observations).float()
-            else:
-                for row, j in enumerate(alive):
-                    if j in kept:
-                        kept[j].append(seen.pixels[row])
-                t1 = t()
-                emb = self.backbone.embed(torch.from_numpy(seen.pixels).permute(0, 3, 1, 2))
-            require_finite(emb.numpy(), f"{'observations' if state_oracle else 'embeddings'} at step {step} of "
-                                        f"{self.suite.name}/{self.task} rollouts (backbone {self.backbone.name}, "
-                                        f"weights {self.backbone.weights.source})")
+            emb, proprio, t1 = self._observe(envs, alive, step, kept)
             t2 = t()
             if history is None:
                 history = emb[:, None].repeat(1, k, 1)
             else:
                 history[alive] = torch.cat([history[alive, 1:], emb[:, None]], dim=1)
-            proprio = torch.from_numpy(seen.proprio).float() if seen.proprio is not None else None
-            extra = conditioning(goals[alive] if goals is not None else None, proprio)
-            with torch.inference_mode():
-                actions = policy(history[alive].to(self.device),
-                                 extra.to(self.device) if extra is not None else None).cpu().numpy()
-            require_finite(actions, f"policy actions at step {step} of {self.suite.name}/{self.task} rollouts")
+            actions = self._actions(policy, history[alive], goals[alive] if goals is not None else None, proprio, step)
             t3 = t()
             results = envs.step(alive, actions, more=step + 1 < horizon, stop_on_done=stop_on_done)
             for j, result in zip(alive, results):
@@ -204,9 +181,59 @@ class Evaluator:
                     alive = [j for j in alive if j not in ended]
         for j, frames in kept.items():
             self.video_frames[first + j] = np.stack(frames)
-        out = []
-        for s, ep_steps in zip(seeds, steps):
-            metrics = self.suite.episode_metrics(ep_steps, task=self.task)
-            out.append({"seed": s, **{m: float(v) for m, v in metrics.items()},
-                        "return": float(sum(r.reward for r in ep_steps)), "steps": len(ep_steps)})
-        return out
+        return [self._episode_result(s, ep_steps) for s, ep_steps in zip(seeds, steps)]
+
+    def _start_episodes(self, envs: LocalEnvs | WorkerEnvs, seeds: list[int], spec: Any) -> torch.Tensor | None:
+        """Reset the environments to ``seeds``; for a task with a goal image (pixels only), return one
+        goal-image embedding per episode (put before the proprioception), else ``None``."""
+        t = time.perf_counter
+        t0 = t()
+        envs.reset(seeds)
+        self.times.wait += t() - t0
+        if not spec.goal_image or self.backbone.inputs == "state":
+            return None
+        goal_frames = envs.goal_frames(len(seeds))
+        t1 = t()
+        goals = self.backbone.embed(torch.from_numpy(goal_frames).permute(0, 3, 1, 2)).float()
+        self.times.embed += t() - t1
+        return goals
+
+    def _observe(self, envs: LocalEnvs | WorkerEnvs, alive: list[int], step: int, kept: dict[int, list[np.ndarray]]
+                 ) -> tuple[torch.Tensor, np.ndarray | None, float]:
+        """The ``alive`` episodes' inputs at ``step``: their embeddings (the observations themselves for
+        the state oracle; the frames of the episodes in ``kept`` appended there), checked finite, their
+        proprioception, and the time at which embedding began."""
+        t = time.perf_counter
+        seen = envs.inputs(alive)
+        state_oracle = self.backbone.inputs == "state"
+        if state_oracle:
+            t1 = t()
+            emb = torch.from_numpy(seen.observations).float()
+        else:
+            for row, j in enumerate(alive):
+                if j in kept:
+                    kept[j].append(seen.pixels[row])
+            t1 = t()
+            emb = self.backbone.embed(torch.from_numpy(seen.pixels).permute(0, 3, 1, 2))
+        require_finite(emb.numpy(), f"{'observations' if state_oracle else 'embeddings'} at step {step} of "
+                                    f"{self.suite.name}/{self.task} rollouts (backbone {self.backbone.name}, "
+                                    f"weights {self.backbone.weights.source})")
+        return emb, seen.proprio, t1
+
+    def _actions(self, policy: BCPolicy, history: torch.Tensor, goals: torch.Tensor | None,
+                 proprio: np.ndarray | None, step: int) -> np.ndarray:
+        """The policy's actions for embedding ``history`` ``[B, k, D]`` and the goals and proprioception
+        of the same episodes, checked finite."""
+        proprio_t = torch.from_numpy(proprio).float() if proprio is not None else None
+        extra = conditioning(goals, proprio_t)
+        with torch.inference_mode():
+            actions = policy(history.to(self.device),
+                             extra.to(self.device) if extra is not None else None).cpu().numpy()
+        require_finite(actions, f"policy actions at step {step} of {self.suite.name}/{self.task} rollouts")
+        return actions
+
+    def _episode_result(self, seed: int, steps: list[StepResult]) -> dict[str, Any]:
+        """One episode's entry in the results: its seed, the suite's metrics, return and steps."""
+        metrics = self.suite.episode_metrics(steps, task=self.task)
+        return {"seed": seed, **{m: float(v) for m, v in metrics.items()},
+                "return": float(sum(r.reward for r in steps)), "steps": len(steps)}

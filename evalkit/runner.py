@@ -1,7 +1,9 @@
 """One evaluation cell end to end: demos -> frames -> cached embeddings -> BC training -> rollouts -> record.
 
 A cell is (suite, task, camera, backbone + weights, protocol, seed). :func:`run_cell` is
-what ``python -m evalkit run`` calls for every task; it is also the Python entry point.
+what ``python -m evalkit run`` calls for every task; it is also the Python entry point. The cell's
+demos, their embeddings and the BC dataset come from :mod:`evalkit.demo_data` (its names are
+importable from here too).
 """
 
 from __future__ import annotations
@@ -17,18 +19,20 @@ import numpy as np
 import torch
 
 from evalkit.backbones.base import Backbone
-from evalkit.cache import EmbeddingCache
 from evalkit.config import EvalPoint, ProtocolConfig, protocol_differences
-from evalkit.demo_workers import DemoFrames
-from evalkit.demos import DemoSet, demo_workers, ensure_demos, frame_cache_path
-from evalkit.entries import require_finite
+from evalkit.demo_data import (TrainingData, demo_embeddings, demo_goal_embeddings, demo_state_observations,
+                               external_goal_embeddings, training_data)
 from evalkit.envs.base import Suite
 from evalkit.errors import EvalkitError
 from evalkit.rollout import Evaluator
 from evalkit.policies.bc import BCPolicy, BCPolicyConfig
 from evalkit.records import git_sha, package_versions, record_path, summarise, write_record
 from evalkit.render import RenderSettings, gl_backend
-from evalkit.train import BCDataset, train_bc
+from evalkit.train import train_bc
+
+__all__ = ["CellSpec", "TrainedRun", "TrainingData", "benchmark_id", "build_record", "check_cell", "demo_embeddings",
+           "demo_goal_embeddings", "demo_state_observations", "external_goal_embeddings", "peak_rss_mib", "run_cell",
+           "settings_hash", "train_and_evaluate", "training_data"]
 
 log = logging.getLogger(__name__)
 
@@ -131,108 +135,6 @@ class CellSpec:
         }
 
 
-def demo_state_observations(spec: CellSpec, demos: DemoSet, times: dict[str, float]) -> list[np.ndarray]:
-    """Per-episode simulator observations ``[T, D]`` of the demos: the state oracle's embeddings.
-
-    Read from the stored states (:meth:`~evalkit.envs.base.TaskEnv.state_observations`); nothing
-    is rendered or cached (it costs about a simulator step per frame).
-    """
-    t0 = time.perf_counter()
-    env = spec.suite.make_env(spec.task, render=None)
-    try:
-        out = [env.state_observations(ep.seed, ep.states).astype(np.float32) for ep in demos.episodes]
-    finally:
-        env.close()
-    times["embed"] += time.perf_counter() - t0
-    return out
-
-
-def demo_embeddings(spec: CellSpec, demos: DemoSet, cache: EmbeddingCache, times: dict[str, float]) -> list[np.ndarray]:
-    """Per-episode embeddings of the demos, from the cache or rendered and embedded now (the
-    episodes to render are rendered ahead by ``num_workers`` demo workers while this process embeds)."""
-    from evalkit.progress import progress as progress_bar
-
-    def missing(ep: Any) -> bool:
-        entry = cache.path(cache.key_data(spec.backbone, spec.suite, spec.task, spec.camera, spec.render, ep))
-        return not entry.exists() and not (spec.cache_frames and frame_cache_path(
-            spec.suite, spec.task, spec.camera, spec.render, ep).exists())
-
-    ahead = [ep for ep in demos.episodes if missing(ep)]
-    out = []
-    bar = progress_bar(demos.episodes, desc=f"demo embeddings {spec.task} [{spec.camera}]", unit="episode",
-                       enabled=spec.progress, leave=False)
-    t0 = time.perf_counter()
-    with DemoFrames(spec.suite, spec.task, spec.camera, spec.render, spec.cache_frames, ahead,
-                    demo_workers(spec.num_workers, len(ahead)), progress=spec.progress) as source:
-        times["render"] += time.perf_counter() - t0  # the pool's start-up
-        try:
-            for ep in bar:
-                def frames(ep=ep) -> np.ndarray:
-                    t0 = time.perf_counter()
-                    f = np.asarray(source(ep))
-                    times["render"] += time.perf_counter() - t0  # with workers: the wait for them
-                    return f
-
-                t0 = time.perf_counter()
-                before = times["render"]
-                emb = cache.get_or_compute(spec.backbone, spec.suite, spec.task, spec.camera, spec.render, ep, frames)
-                times["embed"] += time.perf_counter() - t0 - (times["render"] - before)
-                out.append(emb)
-                bar.set_postfix(cached=cache.stats.hits, computed=cache.stats.computed)
-        finally:
-            bar.close()
-    return out
-
-
-def demo_goal_embeddings(spec: CellSpec, demos: DemoSet, cache: EmbeddingCache,
-                         times: dict[str, float]) -> list[np.ndarray]:
-    """Per-episode goal-image embeddings ``[D]`` (tasks with ``TaskSpec.goal_image``), re-rendered from the seed.
-
-    Cached like demo frames, under the camera name ``<camera>@goal``.
-    """
-    env = None
-    out = []
-    try:
-        for ep in demos.episodes:
-            def frames(ep=ep) -> np.ndarray:
-                nonlocal env
-                t0 = time.perf_counter()
-                if env is None:
-                    env = spec.suite.make_env(spec.task, render=spec.render)
-                env.reset(ep.seed)
-                goal = env.goal_frame(spec.camera)
-                if goal is None:
-                    raise EvalkitError(f"{spec.suite.name}/{spec.task} declares a goal image but goal_frame() "
-                                       "returned None")
-                times["render"] += time.perf_counter() - t0
-                return np.asarray(goal)[None]
-
-            t0 = time.perf_counter()
-            before = times["render"]
-            emb = cache.get_or_compute(spec.backbone, spec.suite, spec.task, f"{spec.camera}@goal", spec.render,
-                                       ep, frames)
-            times["embed"] += time.perf_counter() - t0 - (times["render"] - before)
-            out.append(np.asarray(emb)[0])
-    finally:
-        if env is not None:
-            env.close()
-    return out
-
-
-def external_goal_embeddings(spec: CellSpec, demos: Any) -> list[np.ndarray]:
-    """Goal-image embeddings ``[D]`` of external demos whose episodes carry a ``goal_frame``."""
-    from evalkit.cache import embed_frames
-
-    out = []
-    for ep in demos.episodes:
-        goal = ep.goal_frame
-        if goal is None:
-            raise EvalkitError(f"{spec.suite.name}/{spec.task} needs a goal image per demo; "
-                               f"external episode {ep.index} has none")
-        out.append(embed_frames(spec.backbone, np.asarray(goal)[None])[0])
-    return out
-
-
 def run_cell(spec: CellSpec) -> dict[str, Any]:
     """Run one cell (or reuse its record) and return the record."""
     from evalkit.records import load_record
@@ -283,54 +185,6 @@ def check_cell(spec: CellSpec) -> None:
     if spec.backbone.inputs == "state" and spec.demos_path:
         raise EvalkitError("backbone=state reads the simulator states of evalkit's own demos; "
                            "drop demos_path= (external demo files hold frames, not states)")
-
-
-@dataclass
-class TrainingData:
-    """The demos of a cell and what the policy learns from."""
-
-    demos: Any  # DemoSet, or the external demos
-    dataset: BCDataset
-    embed_dim: int  # the backbone's, or the task's observation size (state oracle)
-    goal_dim: int  # 0 without goal images; the policy input is [frames ++ goal ++ proprio]
-    cache_stats: dict[str, Any]
-
-
-def training_data(spec: CellSpec, times: dict[str, float]) -> TrainingData:
-    """The cell's demos and their embeddings (state observations for the state oracle), checked finite."""
-    suite, task = spec.suite, spec.task
-    goal_image = suite.task_spec(task).goal_image
-    t0 = time.perf_counter()
-    cache = EmbeddingCache(progress=spec.progress)
-    state_oracle = spec.backbone.inputs == "state"
-    if spec.demos_path:  # frames come from the file (e.g. R3M pickles), not from re-rendering
-        from evalkit.external_demos import external_embeddings
-
-        demos = suite.load_external_demos(Path(spec.demos_path), task, spec.camera).head(spec.protocol.demos)
-        times["demos"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        embeddings = external_embeddings(spec.backbone, demos, cache.stats)
-        goals = external_goal_embeddings(spec, demos) if goal_image else None
-        times["embed"] = time.perf_counter() - t0
-    else:
-        demos = ensure_demos(suite, task, spec.protocol.demos, progress=spec.progress,
-                             noise=spec.protocol.demo_noise, num_workers=spec.num_workers)
-        times["demos"] = time.perf_counter() - t0
-        if state_oracle:  # the simulator's observation at every stored state; nothing rendered
-            embeddings, goals = demo_state_observations(spec, demos, times), None  # the observation holds the goal
-        else:
-            embeddings = demo_embeddings(spec, demos, cache, times)
-            goals = demo_goal_embeddings(spec, demos, cache, times) if goal_image else None
-    source = f"demos {demos.path}" if getattr(demos, "path", None) else f"demos of {suite.name}/{task}"
-    for ep, emb in zip(demos.episodes, embeddings):  # nothing non-finite reaches training
-        require_finite(emb, f"{'observations' if state_oracle else 'embeddings'} of {source}, episode seed "
-                            f"{getattr(ep, 'seed', getattr(ep, 'index', '?'))}")
-        require_finite(ep.proprio, f"proprioception in {source}")
-        require_finite(ep.actions, f"actions in {source}")
-    dataset = BCDataset.from_episodes(embeddings, [e.proprio for e in demos.episodes],
-                                      [e.actions for e in demos.episodes], goals)
-    return TrainingData(demos, dataset, int(dataset.embeddings.shape[1]),
-                        0 if goals is None else int(dataset.goals.shape[1]), cache.stats.__dict__)
 
 
 @dataclass

@@ -105,23 +105,9 @@ def train_bc(
         for epoch in range(1, plan.epochs + 1):
             t0 = time.perf_counter()
             policy.train()
-            if cfg.sampling == "shuffle":
-                order = torch.randperm(n, generator=gen)
-                batches = [order[i : i + cfg.batch_size] for i in range(0, n, cfg.batch_size)]
-                batches = [b for b in batches if len(b) > 1]  # BatchNorm1d cannot train on one sample
-            else:
-                batches = [torch.randint(0, n, (cfg.batch_size,), generator=gen) for _ in range(plan.batches_per_epoch)]
-            total = 0.0
-            for idx in batches:
-                frames = emb[hist[idx].to(device)]
-                pred = policy(frames, prop[idx] if policy.proprio_dim else None)
-                loss = torch.nn.functional.mse_loss(pred, act[idx])
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-                steps += 1
-                total += loss.item()
-            losses.append(total / max(len(batches), 1))
+            batches = _epoch_batches(cfg, n, plan.batches_per_epoch, gen)
+            losses.append(_train_epoch(policy, opt, batches, hist, emb, prop, act, device))
+            steps += len(batches)
             if not math.isfinite(losses[-1]):
                 raise EvalkitError(f"training loss is {losses[-1]} in epoch {epoch} (by optimiser step {steps}); "
                                    "no record written")
@@ -133,3 +119,30 @@ def train_bc(
     finally:
         bar.close()
     return {"losses": losses, "seconds": train_seconds, "optimizer_steps": steps, "epochs": plan.epochs}
+
+
+def _epoch_batches(cfg: TrainConfig, n: int, batches_per_epoch: int, gen: torch.Generator) -> list[torch.Tensor]:
+    """The sample indices of one epoch's minibatches, drawn from ``gen``: a shuffled pass in
+    ``batch_size`` slices (a last slice of one sample left out: BatchNorm1d cannot train on it), or
+    ``batches_per_epoch`` minibatches drawn with replacement, per ``cfg.sampling``."""
+    if cfg.sampling == "shuffle":
+        order = torch.randperm(n, generator=gen)
+        batches = [order[i : i + cfg.batch_size] for i in range(0, n, cfg.batch_size)]
+        return [b for b in batches if len(b) > 1]
+    return [torch.randint(0, n, (cfg.batch_size,), generator=gen) for _ in range(batches_per_epoch)]
+
+
+def _train_epoch(policy: BCPolicy, opt: torch.optim.Optimizer, batches: list[torch.Tensor], hist: torch.Tensor,
+                 emb: torch.Tensor, prop: torch.Tensor, act: torch.Tensor, device: str) -> float:
+    """One optimiser step per minibatch (MSE on the actions; the frames of each sample's history
+    ``hist``); the mean loss over the minibatches (0 without any)."""
+    total = 0.0
+    for idx in batches:
+        frames = emb[hist[idx].to(device)]
+        pred = policy(frames, prop[idx] if policy.proprio_dim else None)
+        loss = torch.nn.functional.mse_loss(pred, act[idx])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        total += loss.item()
+    return total / max(len(batches), 1)

@@ -15,9 +15,9 @@ Environment ``j`` sees the same seeds, in the same order, whichever kind steps i
 value read from it is a function of its simulator state, so both kinds give the same episodes
 (``tests/test_workers.py`` compares the records).
 
-A worker that raises sends its error back (the cell fails naming the worker and the error); a
-worker that dies (killed, out of memory) is noticed within a second, and the cell fails naming
-it and its exit code. Either way no record is written.
+A worker (:mod:`evalkit.rollout_worker`) that raises sends its error back (the cell fails naming
+the worker and the error); a worker that dies (killed, out of memory) is noticed within a second,
+and the cell fails naming it and its exit code. Either way no record is written.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ from __future__ import annotations
 import logging
 import os
 import time
-import traceback
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,6 +33,7 @@ import numpy as np
 from evalkit.envs.base import StepResult, Suite, TaskEnv
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
+from evalkit.rollout_worker import read_inputs, worker_main
 
 log = logging.getLogger(__name__)
 
@@ -86,14 +86,6 @@ class Inputs:
     proprio: np.ndarray | None
 
 
-def _read(env: TaskEnv, camera: str | None, proprio: bool) -> tuple[np.ndarray | None, np.ndarray | None,
-                                                                        np.ndarray | None]:
-    """(frame, observation, proprioception) of ``env`` now; ``camera=None``: the observation instead of a frame."""
-    frame = env.render(camera) if camera is not None else None
-    obs = None if camera is not None else np.asarray(env.observation(), dtype=np.float64)
-    return frame, obs, (env.proprio() if proprio else None)
-
-
 class LocalEnvs:
     """Environments stepped and rendered in this process.
 
@@ -127,7 +119,7 @@ class LocalEnvs:
     def inputs(self, alive: list[int]) -> Inputs:
         """Frames (or observations) and proprioception of the episodes ``alive``, now."""
         t0 = time.perf_counter()
-        reads = [_read(self.envs[j], self.camera, self.proprio) for j in alive]
+        reads = [read_inputs(self.envs[j], self.camera, self.proprio) for j in alive]
         self.times["render"] += time.perf_counter() - t0
         return _inputs(reads)
 
@@ -153,74 +145,6 @@ def _stack(rows: Any) -> np.ndarray | None:
 def _inputs(reads: list[tuple[Any, Any, Any]]) -> Inputs:
     return Inputs(pixels=_stack(r[0] for r in reads), observations=_stack(r[1] for r in reads),
                   proprio=_stack(r[2] for r in reads))
-
-
-# --- worker processes ----------------------------------------------------------------------------
-
-def _worker_main(conn: Any, suite_name: str, task: str, render: RenderSettings, camera: str | None,
-                 proprio: bool, indices: list[int], shm_name: str | None, frame_shape: tuple[int, ...]) -> None:
-    """A worker: build the environments ``indices``, then answer the main process's commands."""
-    from multiprocessing import shared_memory
-
-    shm = None
-    try:
-        from evalkit.api import quiet_unused_notices
-        from evalkit.envs import make_suite
-
-        quiet_unused_notices([suite_name])  # as the main process: no other suite's import-time notice
-        suite = make_suite(suite_name)
-        envs = {j: suite.make_env(task, render=render) for j in indices}
-        if shm_name is not None:
-            shm = shared_memory.SharedMemory(name=shm_name)
-            frames = np.ndarray(frame_shape, dtype=np.uint8, buffer=shm.buf)
-        times = {"sim": 0.0, "render": 0.0}
-
-        def read(j: int) -> tuple[Any, Any]:
-            t0 = time.perf_counter()
-            frame, obs, prop = _read(envs[j], camera, proprio)
-            if frame is not None:
-                frames[j] = frame
-            times["render"] += time.perf_counter() - t0
-            return obs, prop
-
-        conn.send(("ready", os.getpid()))
-        while True:
-            cmd, arg = conn.recv()
-            if cmd == "close":
-                break
-            if cmd == "reset":  # {j: seed}: reset, then read the first inputs
-                t0 = time.perf_counter()
-                for j, seed in arg.items():
-                    envs[j].reset(seed)
-                times["sim"] += time.perf_counter() - t0
-                conn.send(("ok", {j: read(j) for j in arg}))
-            elif cmd == "goal":  # [j]
-                conn.send(("ok", {j: envs[j].goal_frame(camera) for j in arg}))
-            elif cmd == "step":  # ({j: action}, more, stop_on_done): step, then read the next inputs
-                actions, more, stop_on_done = arg
-                out = {}
-                for j, action in actions.items():
-                    t0 = time.perf_counter()
-                    result = envs[j].step(action)
-                    times["sim"] += time.perf_counter() - t0
-                    running = more and not (stop_on_done and result.done)
-                    out[j] = (result, read(j) if running else None)
-                conn.send(("ok", out))
-            elif cmd == "times":
-                conn.send(("ok", dict(times)))
-        for env in envs.values():
-            env.close()
-    except (EOFError, KeyboardInterrupt):  # the main process went away
-        pass
-    except BaseException as exc:  # every failure goes back to the main process as one line
-        try:
-            text = str(exc).strip().splitlines()
-            conn.send(("error", f"{type(exc).__name__}: {text[0] if text else ''}", traceback.format_exc()))
-        except (BrokenPipeError, EOFError, OSError):
-            pass
-    finally:
-        if shm is not None:
-            shm.close()
 
 
 class WorkerEnvs:
@@ -257,7 +181,7 @@ class WorkerEnvs:
                 parent, child = ctx.Pipe()
                 # daemonic: stopped with this process; a daemonic process (a pool's worker) may not
                 # have daemonic children, and there the pipes closing stops them instead
-                proc = ctx.Process(target=_worker_main, name=f"evalkit-rollout-{w}",
+                proc = ctx.Process(target=worker_main, name=f"evalkit-rollout-{w}",
                                    daemon=not mp.current_process().daemon,
                                    args=(child, suite.name, task, render, camera, proprio, indices,
                                          self._shm.name if self._shm else None, shape))

@@ -79,8 +79,23 @@ def bar_plot(t: Table, path: Path) -> Path | None:
         log.warning("bar plots need matplotlib: pip install 'evalkit[report]'")
         return None
     import io
-    import textwrap
 
+    by_row, colour, has_paper = _bar_groups(t, plt)
+    n_bars = sum(len(v) for v in by_row.values())
+    fig, ax = plt.subplots(figsize=(min(18.0, max(7.0, 3.0 + 0.3 * n_bars + 0.4 * len(by_row))), 5.0))
+    _draw_bars(ax, t, by_row, colour)
+    _style_bar_axes(ax, t, list(by_row), has_paper)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def _bar_groups(t: Table, plt: Any) -> tuple[dict[str, list[dict[str, Any]]], dict[str, Any], bool]:
+    """The bars of each row (rows in their first appearance's order; in a row, the paper's series first,
+    then ours, each in its first appearance's order), each series' colour (the paper's from ``tab20``,
+    ours from ``Set1``), and whether any bar is the paper's."""
     rows = list(dict.fromkeys(b["row"] for b in t.bars))
     paper_series = list(dict.fromkeys(b["series"] for b in t.bars if b["kind"] == "paper"))
     our_series = list(dict.fromkeys(b["series"] for b in t.bars if b["kind"] != "paper"))
@@ -88,53 +103,58 @@ def bar_plot(t: Table, path: Path) -> Path | None:
     colour.update({s: plt.get_cmap("Set1")(i % 9) for i, s in enumerate(our_series)})
     order = {s: i for i, s in enumerate(paper_series + our_series)}
     by_row = {r: sorted((b for b in t.bars if b["row"] == r), key=lambda b: order[b["series"]]) for r in rows}
-    most = max(len(v) for v in by_row.values())
-    width = 0.84 / most
-    n_bars = sum(len(v) for v in by_row.values())
-    fig, ax = plt.subplots(figsize=(min(18.0, max(7.0, 3.0 + 0.3 * n_bars + 0.4 * len(rows))), 5.0))
+    return by_row, colour, bool(paper_series)
 
-    def err(b: dict[str, Any]) -> float:
-        e = b["err"]
-        return 0.0 if e is None or (isinstance(e, float) and math.isnan(e)) else float(e)
 
+def _bar_err(b: dict[str, Any]) -> float:
+    """A bar's whisker (0 for none or NaN)."""
+    e = b["err"]
+    return 0.0 if e is None or (isinstance(e, float) and math.isnan(e)) else float(e)
+
+
+def _draw_bars(ax: Any, t: Table, by_row: dict[str, list[dict[str, Any]]], colour: dict[str, Any]) -> None:
+    """Each row's bars side by side around its x position, each with its whisker and its value above;
+    a series is labelled (for the legend) at its first bar."""
+    width = 0.84 / max(len(v) for v in by_row.values())
     labelled: set[str] = set()
-    for j, r in enumerate(rows):
-        bs = by_row[r]
+    for j, bs in enumerate(by_row.values()):
         for k, b in enumerate(bs):
             x = j + (k - (len(bs) - 1) / 2) * width
             paper = b["kind"] == "paper"
-            ax.bar(x, b["mean"], width * 0.92, yerr=err(b) or None, capsize=2, color=colour[b["series"]],
+            ax.bar(x, b["mean"], width * 0.92, yerr=_bar_err(b) or None, capsize=2, color=colour[b["series"]],
                    edgecolor="0.45" if paper else "black", linewidth=0.5 if paper else 0.9,
                    hatch="///" if paper else None, error_kw={"elinewidth": 0.8, "ecolor": "0.2"},
                    label=None if b["series"] in labelled else b["series"])
             labelled.add(b["series"])
-            ax.text(x, max(b["mean"], 0.0) + err(b) + (1.0 if t.bounded else 0.0), f"{b['mean']:.1f}",
+            ax.text(x, max(b["mean"], 0.0) + _bar_err(b) + (1.0 if t.bounded else 0.0), f"{b['mean']:.1f}",
                     ha="center", va="bottom", rotation=90, fontsize=6,
                     fontweight="normal" if paper else "bold")
+
+
+def _style_bar_axes(ax: Any, t: Table, rows: list[str], has_paper: bool) -> None:
+    """Row names on the x axis; the y axis 0-100 for a bounded metric, else fitted to the bars and
+    whiskers; the axis label, title, legend (right of the plot) and grid."""
+    import textwrap
+
     ax.set_xticks(range(len(rows)))
     ax.set_xticklabels(rows, rotation=20 if len(rows) > 4 else 0, ha="right" if len(rows) > 4 else "center",
                        fontsize=8)
     ax.set_xlim(-0.6, len(rows) - 0.4)
     if t.bounded:
-        ax.set_ylim(0, max(112.0, max(b["mean"] + err(b) for b in t.bars) + 12.0))
+        ax.set_ylim(0, max(112.0, max(b["mean"] + _bar_err(b) for b in t.bars) + 12.0))
         ax.set_yticks(range(0, 101, 20))
         ax.axhline(100, color="0.8", linewidth=0.6, zorder=0)
     else:
-        lo = min(0.0, min(b["mean"] - err(b) for b in t.bars))
-        hi = max(b["mean"] + err(b) for b in t.bars)
+        lo = min(0.0, min(b["mean"] - _bar_err(b) for b in t.bars))
+        hi = max(b["mean"] + _bar_err(b) for b in t.bars)
         ax.set_ylim(lo, hi + 0.15 * (hi - lo or 1.0))
-    whiskers = "our CI over seeds" + (", the paper's published ±" if paper_series else "")
+    whiskers = "our CI over seeds" + (", the paper's published ±" if has_paper else "")
     ax.set_ylabel("\n".join(textwrap.wrap(t.ylabel or "value", 60)) + f"\n(bars: mean; whiskers: {whiskers})",
                   fontsize=8)
     ax.set_title("\n".join(textwrap.wrap(t.title, 110)), fontsize=8)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     ax.grid(axis="y", color="0.92", linewidth=0.6)
     ax.set_axisbelow(True)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
 
 
 def build_report(opts: ReportOptions) -> tuple[list[Table], list[str]]:

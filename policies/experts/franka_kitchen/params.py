@@ -1,7 +1,11 @@
 """The kitchen scripts' constants and parameter tables: geometry and servo facts, the scripts of each
-task, the hook scripts' defaults, variants and search ranges, and the planner's variant counts."""
+task, the scripted expert's default tunables (:class:`ControllerParams`, :class:`KnobParams`,
+:class:`DoorGraspParams`, :data:`LDOOR_GRASP_DEFAULTS`), the hook scripts' defaults, variants and search
+ranges, and the planner's variant counts."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -43,6 +47,110 @@ SCRIPTS: dict[str, tuple[str, ...]] = {
 """Each task's scripts (:class:`KitchenScriptedExpert`'s ``script``), its default first. The doors have two:
 ``hook`` (the closed fingers behind the handle's bar push it along the door's arc,
 :meth:`KitchenScriptedExpert._hook_script`) and ``grasp`` (the handle grasped and pulled; kitchen-dls-v4's)."""
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """The DLS controller's gains and limits (:class:`KitchenScriptedExpert`'s ``controller``).
+
+    Attributes:
+        damping: DLS damping ``lambda``.
+        kp: Position gain (1/s) of the line moves (a phase's own ``kp`` overrides it).
+        kr: Orientation gain (1/s) within :attr:`rot_near` of the target.
+        max_speed: Cap of the commanded end-effector speed (m/s; a phase's own ``speed`` overrides it).
+        rot_weight: Not read by the controller.
+        rot_weight_far: Fraction of :attr:`kr` farther than :attr:`rot_near` from the target.
+        rot_near: Distance (m) within which the orientation gets the full gain :attr:`kr`.
+        k_posture: Gain of the null-space pull towards :data:`REST_POSTURE`.
+        free_pitch: Align only the finger axis with the target's, leaving the pitch free.
+        stall_after: A phase's ``stall`` test applies once it has run more than this many steps.
+    """
+
+    damping: float = 0.05
+    kp: float = 10.0
+    kr: float = 8.0
+    max_speed: float = 1.5
+    rot_weight: float = 0.3
+    rot_weight_far: float = 0.25
+    rot_near: float = 0.12
+    k_posture: float = 0.0
+    free_pitch: bool = False
+    stall_after: int = 6
+
+
+@dataclass(frozen=True)
+class KnobParams:
+    """The knob script's tunables (:class:`KitchenScriptedExpert`'s ``knob``).
+
+    Attributes:
+        knob_preturn: Wrist turn (rad) of the open gripper's approach (:data:`KNOB_PRETURN`).
+        turn_lead: How far (rad) the wrist's turn target leads the knob's angle.
+        knob_joint: Make the approach a joint-space move.
+        knob_front_tol, knob_onto_tol: The approach's tolerances (m) in front of and onto the knob.
+        stall: The approach's stall threshold (m per step; :attr:`Phase.stall`).
+    """
+
+    knob_preturn: float = KNOB_PRETURN
+    turn_lead: float = 1.2
+    knob_joint: bool = True
+    knob_front_tol: float = 0.035
+    knob_onto_tol: float = 0.012
+    stall: float = 0.004
+
+
+@dataclass(frozen=True)
+class DoorGraspParams:
+    """The grasp-and-pull door script's tunables (:class:`KitchenScriptedExpert`'s ``door_grasp``; the
+    left door's grasp script reads :attr:`door_lead` and :attr:`pull_speed`, its others are in
+    :data:`LDOOR_GRASP_DEFAULTS`).
+
+    Attributes:
+        front: Pre-grasp distance (m) in front of the handle (:data:`FRONT`).
+        front_tol, onto_tol: Tolerances (m) of the moves in front of and onto the handle.
+        grasp_depth: How far (m) the site stops short of the handle's axis (:data:`GRASP_DEPTH`).
+        close_within: Close the gripper once this near (m) on the move onto the handle; 0: never.
+        close_steps: Steps of the closing phase.
+        door_yaw, door_pitch: The gripper's turn (rad) about world z and tilt about the fingers' axis
+            (negative: pointing down) from facing the handle.
+        door_lead: How far (rad) the pull's target leads the door's angle.
+        door_overshoot: How far (rad) past its goal the pull's target may go.
+        turn_frac: Fraction of the pull's lead by which the gripper turns with the door.
+        pull_speed: End-effector speed cap (m/s) of the pull.
+        pull_joint: Make the pull a joint-space move.
+    """
+
+    front: float = FRONT
+    front_tol: float = 0.04
+    onto_tol: float = 0.015
+    grasp_depth: float = GRASP_DEPTH
+    close_within: float = 0.0
+    close_steps: int = 2
+    door_yaw: float = 0.0
+    door_pitch: float = 0.0
+    door_lead: float = -0.3
+    door_overshoot: float = 0.1
+    turn_frac: float = 0.0
+    pull_speed: float = 1.2
+    pull_joint: bool = False
+
+
+MICRO_DOOR_GRASP = DoorGraspParams(door_pitch=-0.55, door_yaw=0.05, pull_speed=1.0, door_lead=-0.3, front=0.095,
+                                   front_tol=0.065, onto_tol=0.027, grasp_depth=0.03)
+"""``micro_open``'s grasp-script tunables (the rest: :class:`DoorGraspParams`' defaults). Found by a random
+search over these values (40 reset seeds), checked on held-out seeds (README): the handle sits low (0.1 m
+below the robot base), so the gripper points 0.55 rad downwards, and the joint-space moves hand over early."""
+
+LDOOR_GRASP_DEFAULTS: dict[str, float] = dict(
+    yaw=0.31, pitch=0.16, dz=-0.07, front=0.071, depth=0.025, front_tol=0.086, onto_tol=0.032, release=-0.422,
+    push_yaw=0.382, push_dz=-0.07, beside_x=0.466, beside_y=0.121, in_x=0.422, in_y=0.06, deep_x=0.339,
+    push_lead=-0.399, push_speed=1.964, waypoint_steps=4, waypoint_tol=0.072)
+"""The parameters of the left door's grasp script (:meth:`KitchenScriptedExpert._ldoor_script`; the expert's
+:attr:`ldoor` starts as a copy): grasp pose, release angle, door-frame waypoints. Values from a random search
+(40 reset seeds) over the timings and waypoints, checked on 200 held-out seeds (README)."""
+
+DOOR_PULLS = ("ldoor_open", "micro_open")
+"""The tasks whose default :attr:`ControllerParams.kp` is 14 (the door pulls track their moving target
+more stiffly); 10 otherwise."""
 
 HOOK_DOORS = {"ldoor_open": ("left_hinge_cabinet", "hinge_site1"), "micro_open": ("microwave", "microhandle_site")}
 """The hinge joint and handle site of each hooked door."""
@@ -116,7 +224,8 @@ VARIANT_RANGES: dict[str, dict[str, dict[str, tuple[float, float]]]] = {
 """Ranges (task -> script -> parameter) from which :class:`KitchenPlanningExpert` draws the variants of
 the scripts other than ``hook`` (whose variants are :data:`HOOK_VARIANTS`): the ranges the scripts'
 random searches covered around their defaults. Keys are entries of :attr:`KitchenScriptedExpert.ldoor`
-for the left door's grasp script, attributes of the expert otherwise."""
+for the left door's grasp script, fields of the expert's :class:`ControllerParams`, :class:`KnobParams` or
+:class:`DoorGraspParams` otherwise."""
 
 N_VARIANTS: dict[str, dict[str, int]] = {
     "knob1_on": {"turn": 20}, "light_on": {"sweep": 1}, "sdoor_open": {"slide": 1},

@@ -2,22 +2,31 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from dataclasses import fields, replace
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
 from evalkit.errors import EvalkitError, UnknownNameError
 from evalkit.policies.experts.franka_kitchen.params import (
-    CART_VEL_CAP, CLOSE, FRONT, GRASP_DEPTH, HOOK_DEFAULTS, JOINT_SPEED, KNOB_PRETURN, LIMIT_MARGIN, REST_POSTURE,
-    SCRIPTS)
+    CART_VEL_CAP, CLOSE, DOOR_PULLS, HOOK_DEFAULTS, JOINT_SPEED, LDOOR_GRASP_DEFAULTS, LIMIT_MARGIN, MICRO_DOOR_GRASP,
+    REST_POSTURE, SCRIPTS, ControllerParams, DoorGraspParams, KnobParams)
 from evalkit.policies.experts.franka_kitchen.scripts import KitchenScripts, Phase
 
 if TYPE_CHECKING:
     from evalkit.envs.base import TaskEnv
 
+PARAM_GROUPS = ("controller", "knob", "door_grasp")
+"""The expert's attributes that hold its tunables as frozen dataclasses (:class:`ControllerParams`,
+:class:`KnobParams`, :class:`DoorGraspParams`); their field names are distinct."""
+
 
 class KitchenScriptedExpert(KitchenScripts):
     """The scripted DLS controller for one kitchen task.
+
+    Its tunables: :attr:`controller`, :attr:`knob` and :attr:`door_grasp` (frozen dataclasses, replaced
+    by :meth:`set_params`), :attr:`ldoor` (the left door's grasp script) and :attr:`hook` (the hook
+    scripts). The scripts read them when built or, for the targets, every step.
 
     Args:
         task: One of the suite's tasks.
@@ -37,69 +46,18 @@ class KitchenScriptedExpert(KitchenScripts):
         script = SCRIPTS[task][0] if script is None else script
         if script not in SCRIPTS[task]:
             raise UnknownNameError(f"franka_kitchen {task} script", script, SCRIPTS[task])
-        from evalkit.envs.franka_kitchen import TASK_GOALS  # the goals as the env scores them
-
-        scripts = {
-            "turn": self._knob_script,
-            "sweep": self._light_script,
-            "slide": self._slide_script,
-            "hook": self._hook_script,
-            "grasp": (self._ldoor_script if task == "ldoor_open"
-                      else lambda: self._door_script("microhandle_site", *TASK_GOALS["micro_open"][:2])),
-        }
         import mujoco
 
         self._mujoco = mujoco
         self.task, self.script = task, script
-        if kp is None:  # the door pulls track their moving target more stiffly
-            kp = 14.0 if task in ("ldoor_open", "micro_open") else 10.0
-        self.damping, self.kp, self.kr, self.max_speed = damping, kp, kr, max_speed
-        # Tunables (attributes, so a sweep can set them; the scripts read them when built
-        # or, for the door targets, every step).
-        self.turn_lead = 1.2
-        self.rot_weight = 0.3
-        self.rot_weight_far = 0.25
-        self.rot_near = 0.12
-        self.k_posture = 0.0
-        self.pull_speed = 1.2
-        self.turn_frac = 0.0
-        self.door_lead = -0.3
-        self.door_overshoot = 0.1
-        self.free_pitch = False
-        self.onto_tol = 0.015
-        self.front = FRONT
-        self.front_tol = 0.04
-        self.close_within = 0.0
-        self.close_steps = 2
-        self.knob_joint = True
-        self.knob_preturn = KNOB_PRETURN
-        self.knob_front_tol, self.knob_onto_tol = 0.035, 0.012  # the knob's approach tolerances (m)
-        self.door_yaw = 0.0
-        self.door_pitch = 0.0
-        self.pull_joint = False
-        self.grasp_depth = GRASP_DEPTH
-        self.stall = 0.004
-        self.stall_after = 6
-        # The left door's script (_ldoor_script): grasp pose, release angle, door-frame waypoints.
-        # Values from a random search (40 reset seeds) over the timings and waypoints, checked on
-        # 200 held-out seeds (README).
-        self.ldoor = dict(yaw=0.31, pitch=0.16, dz=-0.07, front=0.071, depth=0.025, front_tol=0.086, onto_tol=0.032,
-                          release=-0.422, push_yaw=0.382, push_dz=-0.07, beside_x=0.466, beside_y=0.121,
-                          in_x=0.422, in_y=0.06, deep_x=0.339, push_lead=-0.399, push_speed=1.964,
-                          waypoint_steps=4, waypoint_tol=0.072)
-        if task == "micro_open":
-            # Found by a random search over these values (40 reset seeds), checked on held-out
-            # seeds (README): the handle sits low (0.1 m below the robot base), so the gripper
-            # points 0.55 rad downwards, and the joint-space moves hand over early.
-            self.door_pitch, self.door_yaw = -0.55, 0.05
-            self.pull_speed, self.door_lead = 1.0, -0.3
-            self.front, self.front_tol, self.onto_tol = 0.095, 0.065, 0.027
-            self.grasp_depth = 0.03
-        # The hook scripts (_hook_script): the closed fingers slide in behind the handle's bar and
-        # push it along the door's arc; the left door's hands over to a push from the inside.
-        # Values from random searches on reset seeds 6000-6199, checked on held-out seeds (README).
+        if kp is None:
+            kp = 14.0 if task in DOOR_PULLS else 10.0
+        self.controller = ControllerParams(damping=damping, kp=kp, kr=kr, max_speed=max_speed)
+        self.knob = KnobParams()
+        self.door_grasp = MICRO_DOOR_GRASP if task == "micro_open" else DoorGraspParams()
+        self.ldoor = dict(LDOOR_GRASP_DEFAULTS)
         self.hook = dict(HOOK_DEFAULTS[task]) if task in HOOK_DEFAULTS else {}
-        self._script = scripts[script]
+        self._script = self._script_builder(task, script)
         self._phases: list[Phase] = self._script()
         self._phase = 0
         self._t = 0
@@ -108,29 +66,49 @@ class KitchenScriptedExpert(KitchenScripts):
         self._q_goal: np.ndarray | None = None
         self._last_dist = np.inf
 
+    def _script_builder(self, task: str, script: str) -> Callable[[], list[Phase]]:
+        """The method that builds the phases of ``task``'s ``script``."""
+        if script == "grasp" and task != "ldoor_open":
+            from evalkit.envs.franka_kitchen import TASK_GOALS  # the goals as the env scores them
+
+            return lambda: self._door_script("microhandle_site", *TASK_GOALS["micro_open"][:2])
+        return {"turn": self._knob_script, "sweep": self._light_script, "slide": self._slide_script,
+                "hook": self._hook_script, "grasp": self._ldoor_script}[script]
+
     def set_params(self, params: dict[str, float]) -> None:
         """Set script parameters (a :func:`script_variants` entry less its ``script``) and rebuild
         the phases: entries of :attr:`hook` for the hook scripts, of :attr:`ldoor` for the left
-        door's grasp script, attributes of the expert otherwise."""
+        door's grasp script, otherwise fields of :attr:`controller`, :attr:`knob` or
+        :attr:`door_grasp` (each replaced by a copy with the new value); any other key is set as an
+        attribute of the expert."""
         store = self._param_store()
         for key, value in params.items():
-            if store is None:
-                setattr(self, key, value)
-            else:
+            if store is not None:
                 store[key] = value
+            elif (group := self._param_group(key)) is not None:
+                setattr(self, group, replace(getattr(self, group), **{key: value}))
+            else:
+                setattr(self, key, value)
         self._phases = self._script()
 
     def get_param(self, key: str) -> Any:
         """The current value of a script parameter, read where :meth:`set_params` writes it."""
         store = self._param_store()
-        return getattr(self, key) if store is None else store[key]
+        if store is not None:
+            return store[key]
+        group = self._param_group(key)
+        return getattr(self if group is None else getattr(self, group), key)
 
     def _param_store(self) -> dict[str, Any] | None:
         """The dict that holds this script's parameters (:attr:`hook`, :attr:`ldoor`); ``None``:
-        the expert's attributes."""
+        the expert's parameter groups (:data:`PARAM_GROUPS`)."""
         if self.script == "hook":
             return self.hook
         return self.ldoor if self.task == "ldoor_open" else None
+
+    def _param_group(self, key: str) -> str | None:
+        """The attribute in :data:`PARAM_GROUPS` whose dataclass has the field ``key``; ``None``: none."""
+        return next((g for g in PARAM_GROUPS if key in {f.name for f in fields(getattr(self, g))}), None)
 
     # --- control -------------------------------------------------------------------------
     def reset(self, env: "TaskEnv") -> None:
@@ -144,11 +122,11 @@ class KitchenScriptedExpert(KitchenScripts):
     def _rot_task(self, rot: np.ndarray, cur: np.ndarray, jacr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Orientation error (rotation vector) and its Jacobian rows.
 
-        With :attr:`free_pitch` only the finger axis (site y) is aligned with the target's: the
+        With ``controller.free_pitch`` only the finger axis (site y) is aligned with the target's: the
         rotation about it (tilting the approach up or down) is left free, which a vertical
         handle between the pads allows and which puts high or far handles within reach.
         """
-        if self.free_pitch:
+        if self.controller.free_pitch:
             y_des, y_cur = rot[:, 1], cur[:, 1]
             proj = np.eye(3) - np.outer(y_des, y_des)
             return np.cross(y_cur, y_des), proj @ jacr
@@ -226,8 +204,9 @@ class KitchenScriptedExpert(KitchenScripts):
         q = d.qpos[:7]
         lo, hi = m.jnt_range[:7, 0] + LIMIT_MARGIN, m.jnt_range[:7, 1] - LIMIT_MARGIN
         free = np.ones(7)
-        kr = self.kr if np.linalg.norm(err_p) < self.rot_near else self.kr * self.rot_weight_far
-        lam = self.damping**2
+        c = self.controller
+        kr = c.kr if np.linalg.norm(err_p) < c.rot_near else c.kr * c.rot_weight_far
+        lam = c.damping**2
         for _ in range(7):
             scale = JOINT_SPEED * free
             jp = jacp[:, :7] * scale[None, :]
@@ -239,7 +218,7 @@ class KitchenScriptedExpert(KitchenScripts):
             jr_pinv = jr_n.T @ np.linalg.inv(jr_n @ jr_n.T + lam * np.eye(3))
             x2 = n1 @ (jr_pinv @ (kr * err_r - jr @ x1))
             n2 = n1 @ (np.eye(7) - jr_pinv @ jr_n)
-            x3 = n2 @ (self.k_posture * (REST_POSTURE - q) / np.maximum(scale, 1e-9) * free)
+            x3 = n2 @ (c.k_posture * (REST_POSTURE - q) / np.maximum(scale, 1e-9) * free)
             dq = scale * (x1 + x2 + x3)
             dq_main, dq_rest = scale * x1, scale * (x2 + x3)
             blocked = ((q <= lo) & (dq < 0)) | ((q >= hi) & (dq > 0))
@@ -268,10 +247,10 @@ class KitchenScriptedExpert(KitchenScripts):
             action[:7] = self._joint_action(env, self._q_goal)
             dist = float(np.linalg.norm(pos - env.data.site("end_effector").xpos))
         else:
-            dq, dist = self._ik(env, pos, rot, phase.speed or self.max_speed, phase.kp or self.kp)
+            dq, dist = self._ik(env, pos, rot, phase.speed or self.controller.max_speed, phase.kp or self.controller.kp)
             action[:7] = self._arm_action(env, dq)
         self._t += 1
-        stalled = bool(phase.stall and self._t > self.stall_after and self._last_dist - dist < phase.stall)
+        stalled = bool(phase.stall and self._t > self.controller.stall_after and self._last_dist - dist < phase.stall)
         self._last_dist = dist
         done = phase.until is not None and phase.until(env)
         if self._phase + 1 < len(self._phases) and (self._t >= phase.steps or stalled or done

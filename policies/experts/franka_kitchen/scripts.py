@@ -9,7 +9,7 @@ from typing import Any, Callable
 import numpy as np
 
 from evalkit.policies.experts.franka_kitchen.params import (
-    CLOSE, FORWARD, HOOK_DOORS, KNOB_DEPTH, OPEN, PULL_DEPTH, TIP)
+    CLOSE, FORWARD, HOOK_DOORS, KNOB_DEPTH, OPEN, PULL_DEPTH, TIP, DoorGraspParams, KnobParams)
 
 
 def _rot_z(angle: float) -> np.ndarray:
@@ -68,10 +68,12 @@ class Phase:
 
 class KitchenScripts:
     """The phases of each task's scripts, built from the tunables of the expert that inherits this
-    (:class:`~evalkit.policies.experts.franka_kitchen.scripted.KitchenScriptedExpert`: its attributes,
-    :attr:`hook` and :attr:`ldoor`)."""
+    (:class:`~evalkit.policies.experts.franka_kitchen.scripted.KitchenScriptedExpert`: its :attr:`knob`,
+    :attr:`door_grasp`, :attr:`hook` and :attr:`ldoor`)."""
 
     task: str
+    knob: KnobParams
+    door_grasp: DoorGraspParams
     hook: dict[str, Any]
     ldoor: dict[str, Any]
 
@@ -89,17 +91,18 @@ class KitchenScripts:
         site = "knob1_site"
         # The open gripper approaches turned by knob_preturn (KNOB_PRETURN); closing the fingers
         # squares the knob's bar between them.
-        pre = _rot_y(self.knob_preturn) @ FORWARD
+        pre = _rot_y(self.knob.knob_preturn) @ FORWARD
         front = lambda env: (self._site(env, site) + [0.0, -KNOB_DEPTH - 0.04, 0.0], pre)
         onto = lambda env: (self._site(env, site) + [0.0, -KNOB_DEPTH, 0.0], pre)
 
         def turn(env: Any) -> tuple[np.ndarray, np.ndarray]:
             angle = -self._qpos(env, "knob_Joint_1")  # the knob turns about -y; the wrist about +y
             return (self._site(env, site) + [0.0, -KNOB_DEPTH, 0.0],
-                    _rot_y(min(angle + self.turn_lead, 1.9)) @ FORWARD)
+                    _rot_y(min(angle + self.knob.turn_lead, 1.9)) @ FORWARD)
 
-        return [Phase(front, OPEN, 25, self.knob_front_tol, latch=True, joint=self.knob_joint, stall=self.stall),
-                Phase(onto, OPEN, 4, self.knob_onto_tol),
+        k = self.knob
+        return [Phase(front, OPEN, 25, k.knob_front_tol, latch=True, joint=k.knob_joint, stall=k.stall),
+                Phase(onto, OPEN, 4, k.knob_onto_tol),
                 Phase(turn, CLOSE, 50)]
 
     def _light_script(self) -> list[Phase]:
@@ -139,7 +142,7 @@ class KitchenScripts:
 
         def pull(env: Any) -> tuple[np.ndarray, np.ndarray]:
             anchor, angle, _ = door(env)
-            want = max(angle + self.door_lead, p["release"] - 0.15)
+            want = max(angle + self.door_grasp.door_lead, p["release"] - 0.15)
             grip = at_handle(env, p["depth"])[0]
             offset = grip - anchor
             offset[2] = 0.0
@@ -160,7 +163,7 @@ class KitchenScripts:
         return [Phase(lambda env: at_handle(env, p["front"]), OPEN, 26, p["front_tol"], latch=True, joint=True),
                 Phase(lambda env: at_handle(env, p["depth"]), OPEN, 6, p["onto_tol"], joint=True),
                 Phase(lambda env: at_handle(env, p["depth"]), CLOSE, 2, joint=True),
-                Phase(pull, CLOSE, 16, speed=self.pull_speed, until=released),
+                Phase(pull, CLOSE, 16, speed=self.door_grasp.pull_speed, until=released),
                 # let go, back off and step to the right of the free edge, in front of the door
                 Phase(in_door(p["beside_x"], p["beside_y"], dz=p["dz"]), OPEN, w, tol, tip=TIP),
                 Phase(in_door(p["in_x"], -p["in_y"]), CLOSE, w, tol, tip=TIP),    # round the edge
@@ -178,18 +181,18 @@ class KitchenScripts:
             # Gripper facing the handle, turned by door_yaw about world z and tilted by door_pitch
             # about the fingers' axis (negative: pointing down); the site sits ``depth`` back
             # from the handle along the approach.
-            rot = _rot_z(yaw(env) + self.door_yaw) @ _rot_x(self.door_pitch) @ FORWARD
+            rot = _rot_z(yaw(env) + self.door_grasp.door_yaw) @ _rot_x(self.door_grasp.door_pitch) @ FORWARD
             return self._site(env, site) - depth * rot[:, 2], rot
 
-        front = lambda env: facing(env, self.front)
-        onto = lambda env: facing(env, self.grasp_depth)
+        front = lambda env: facing(env, self.door_grasp.front)
+        onto = lambda env: facing(env, self.door_grasp.grasp_depth)
 
         def pull(env: Any) -> tuple[np.ndarray, np.ndarray]:
             m, d = env.model, env.data
             jid = m.joint(joint).id
             anchor = np.array(d.xanchor[jid])
             angle = self._qpos(env, joint)
-            want = max(angle + self.door_lead, goal - self.door_overshoot)
+            want = max(angle + self.door_grasp.door_lead, goal - self.door_grasp.door_overshoot)
             # The grasp point on the door (mid-pad on the handle), not the gripper: the target
             # stays tied to the door and cannot run away from it.
             grip = facing(env, PULL_DEPTH)[0]
@@ -197,12 +200,13 @@ class KitchenScripts:
             offset[2] = 0.0
             pos = anchor + _rot_z(want - angle) @ offset
             pos[2] = grip[2]
-            return pos, _rot_z(self.turn_frac * (want - angle)) @ facing(env, PULL_DEPTH)[1]
+            return pos, _rot_z(self.door_grasp.turn_frac * (want - angle)) @ facing(env, PULL_DEPTH)[1]
 
-        return [Phase(front, OPEN, 25, self.front_tol, latch=True, joint=True),
-                Phase(onto, OPEN, 10, self.onto_tol, joint=True, close_within=self.close_within),
-                Phase(onto, CLOSE, self.close_steps, joint=True),
-                Phase(pull, CLOSE, 50, joint=self.pull_joint, speed=self.pull_speed)]
+        g = self.door_grasp
+        return [Phase(front, OPEN, 25, g.front_tol, latch=True, joint=True),
+                Phase(onto, OPEN, 10, g.onto_tol, joint=True, close_within=g.close_within),
+                Phase(onto, CLOSE, g.close_steps, joint=True),
+                Phase(pull, CLOSE, 50, joint=g.pull_joint, speed=g.pull_speed)]
 
     def _hook_script(self) -> list[Phase]:
         """Hook the closed fingers behind the door handle's bar and push the bar along the door's arc.
