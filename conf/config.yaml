@@ -9,7 +9,7 @@ defaults:
   - _self_
   - override hydra/job_logging: stdout
 
-command: run          # run | demos (set by `python -m evalkit <command>`)
+command: run          # run | demos | probe (set by `python -m evalkit <command>`)
 task: null            # null: every task of the suite
 camera: null          # null: the suite's default camera
 seed: 0
@@ -44,6 +44,11 @@ loggers:
   tensorboard: false  # TensorBoard scalars per run under <results_dir>/tensorboard/<cell id>
   wandb: false        # false | offline (no account needed) | online
   wandb_project: evalkit
+probe:                # probe only: ridge from embeddings to the suite's observation at each demo frame
+  holdout: 0.2        # the last demo episodes (by seed) held out for the R2
+  val: 0.25           # of the others, the last ones that pick the regulariser
+  lambdas: [1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1000.0]
+  bootstrap: 1000     # resamples of the held-out episodes for the 95% interval
 video:
   enabled: false      # mp4 of rollouts of the best and the final evaluation under <results_dir>/videos
   episodes: 1         # episodes filmed per evaluation

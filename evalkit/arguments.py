@@ -49,7 +49,7 @@ GROUPS = ("backbone", "suite", "policy", "protocol", "launcher")
 _OPEN = "<any key>"
 """A node of the key tree whose keys are free (``hydra.*``, a suite's ``protocols`` sections)."""
 
-REQUIRED = {"run": ("backbone", "suite"), "demos": ("suite",)}
+REQUIRED = {"run": ("backbone", "suite"), "demos": ("suite",), "probe": ("backbone", "suite")}
 """Keys a command cannot start without: a bare ``run`` must not start the paper protocol on every task."""
 
 INSPECT_FLAGS = ("--cfg", "-c", "--info", "-i", "--resolve", "--package", "-p")
@@ -122,6 +122,22 @@ def check_keys(overrides: list[str]) -> None:
     Raises:
         UnknownKeyError: ``unknown key 'protocl' (did you mean 'protocol'?)``.
     """
+    top, chosen = _key_tree(overrides)
+    for key in _checked_keys(overrides):
+        parts = key.split(".")
+        if parts[0] not in top:
+            near = _closest(parts[0], top)
+            raise UnknownKeyError(key, near, detail=None if near else "python -m evalkit run --help lists the main keys")
+        if parts[0] not in GROUPS or len(parts) == 1:
+            _check_plain_key(top, key, parts)
+        else:
+            _check_group_key(key, parts[0], parts[1:], chosen.get(parts[0], []))
+
+
+def _key_tree(overrides: list[str]) -> tuple[dict[str, Any], dict[str, list[str]]]:
+    """The key tree of ``config.yaml`` (``hydra`` free, each group a leaf: a group's own keys are
+    checked against its chosen options) and each group's chosen option names: the defaults list's,
+    or those that ``overrides`` name (every name of a sweep)."""
     top, _ = _yaml("config.yaml")
     chosen: dict[str, list[str]] = {}
     for entry in top.pop("defaults", []):
@@ -131,48 +147,58 @@ def check_keys(overrides: list[str]) -> None:
                     chosen[group] = [str(name)]
     top["hydra"] = _OPEN
     for group in GROUPS:
-        top[group] = None  # a group's own keys are checked against the chosen option below
+        top[group] = None
     values = _overrides(overrides)
     for group in GROUPS:
         names = _sweep(values.get(group, "")) if group in values else None
         if names:
             chosen[group] = names
+    return top, chosen
+
+
+def _checked_keys(overrides: list[str]) -> list[str]:
+    """The keys of the ``key=value`` and ``~key`` arguments, without their ``+``, ``++`` or ``~``;
+    flags and Hydra's group and package syntax (``a/b=``, ``@``: checked by Hydra) left out."""
+    keys = []
     for tok in overrides:
         if tok.startswith("-") or ("=" not in tok and not tok.startswith("~")):
             continue
         key = tok.split("=", 1)[0].lstrip("+~")
-        if not key or "/" in key or "@" in key:
-            continue  # Hydra's group and package syntax: checked by Hydra
-        parts = key.split(".")
-        if parts[0] not in top:
-            near = _closest(parts[0], top)
-            raise UnknownKeyError(key, near, detail=None if near else "python -m evalkit run --help lists the main keys")
-        if parts[0] not in GROUPS or len(parts) == 1:
-            bad = _walk(top, parts)
-            if bad:
-                i, siblings = bad
-                near = _closest(parts[i], siblings)
-                raise UnknownKeyError(key, ".".join(parts[:i] + [near]) if near else None, siblings)
-            continue
-        group, rest = parts[0], parts[1:]
-        trees = [(n, _group_tree(group, n)) for n in chosen.get(group, [])]
-        trees = [(n, t) for n, t in trees if t is not None]  # an unknown name is prevalidate's error
-        if not trees:
-            continue
-        misses = [(n, _walk(t, rest)) for n, t in trees]
-        if any(m is None for _, m in misses):
-            continue
-        if group != "backbone":  # a key of another option of the group: say which
-            others = [n for n in choices(group) if n not in chosen.get(group, [])
-                      and _walk(_group_tree(group, n), rest) is None]
-            if others:
-                mine = ", ".join(f"{group}={n}" for n, _ in trees)
-                raise UnknownKeyError(key, detail=f"{mine} has no such key; it is a key of "
-                                      f"{', '.join(f'{group}={n}' for n in others)} (name one of them)")
-        i, siblings = misses[0][1]
-        siblings = sorted({s for _, m in misses for s in m[1]})
-        near = _closest(rest[i], siblings)
-        raise UnknownKeyError(key, ".".join([group, *rest[:i], near]) if near else None, siblings)
+        if key and "/" not in key and "@" not in key:
+            keys.append(key)
+    return keys
+
+
+def _check_plain_key(top: dict[str, Any], key: str, parts: list[str]) -> None:
+    """Refuse ``key`` (split into ``parts``) unless it is in the key tree ``top``."""
+    bad = _walk(top, parts)
+    if bad:
+        i, siblings = bad
+        near = _closest(parts[i], siblings)
+        raise UnknownKeyError(key, ".".join(parts[:i] + [near]) if near else None, siblings)
+
+
+def _check_group_key(key: str, group: str, rest: list[str], chosen: list[str]) -> None:
+    """Refuse ``key`` (``group`` and the ``rest`` of its parts) unless one of the group's ``chosen``
+    options has it; a key that only other options of the group have is named as theirs (not for
+    ``backbone``)."""
+    trees = [(n, _group_tree(group, n)) for n in chosen]
+    trees = [(n, t) for n, t in trees if t is not None]  # an unknown name is prevalidate's error
+    if not trees:
+        return
+    misses = [(n, _walk(t, rest)) for n, t in trees]
+    if any(m is None for _, m in misses):
+        return
+    if group != "backbone":  # a key of another option of the group: say which
+        others = [n for n in choices(group) if n not in chosen and _walk(_group_tree(group, n), rest) is None]
+        if others:
+            mine = ", ".join(f"{group}={n}" for n, _ in trees)
+            raise UnknownKeyError(key, detail=f"{mine} has no such key; it is a key of "
+                                  f"{', '.join(f'{group}={n}' for n in others)} (name one of them)")
+    i, siblings = misses[0][1]
+    siblings = sorted({s for _, m in misses for s in m[1]})
+    near = _closest(rest[i], siblings)
+    raise UnknownKeyError(key, ".".join([group, *rest[:i], near]) if near else None, siblings)
 
 
 def check_values(overrides: list[str]) -> None:
@@ -198,8 +224,8 @@ def check_required(cmd: str, overrides: list[str]) -> None:
     values = _overrides(overrides)
     missing = [k for k in REQUIRED.get(cmd, ()) if not values.get(k)]
     if missing:
-        example = ("python -m evalkit run backbone=random_vit_s16 suite=metaworld task=button-press-topdown "
-                   "protocol=quick" if cmd == "run" else "python -m evalkit demos suite=metaworld task=hammer")
+        example = {"demos": "python -m evalkit demos suite=metaworld task=hammer"}.get(
+            cmd, f"python -m evalkit {cmd} backbone=random_vit_s16 suite=metaworld task=button-press-topdown protocol=quick")
         raise UsageError(f"{cmd} needs {' and '.join(f'{k}=<name>' for k in REQUIRED[cmd])} "
                          f"(missing: {', '.join(f'{k}=' for k in missing)}); python -m evalkit list names them; "
                          f"e.g. {example}")

@@ -28,7 +28,7 @@ from evalkit.errors import EvalkitError, UnknownNameError, UsageError
 
 log = logging.getLogger("evalkit")
 
-COMMANDS = ("run", "demos", "list", "backbones", "report", "bench", "check")
+COMMANDS = ("run", "demos", "probe", "pretrain", "list", "backbones", "report", "bench", "check")
 
 USAGE = """usage: python -m evalkit <command> [key=value ...]
        python -m evalkit <command> --help     what a command does, its keys, an example
@@ -40,6 +40,10 @@ commands:
           sweeps: run -m backbone=a,b seed=0,1,2,3 | run seeds=protocol (the protocol's seed list);
           [launcher=basic|joblib|slurm|submitit_local|ray] [loggers.tensorboard=true] [video.enabled=true]
   demos   record expert demonstrations: suite=<name> (required) [task=<name>] [n=<int>]
+  pretrain  ToBo / MAE / SiamMAE pretraining: method=<name> pretrain=cpu_tiny|paper_vits16 data=<folder|suite:..>
+          out=<dir> (pretrain help: all keys)
+  probe   rollout-free score of a backbone: ridge R² (95% CI over held-out episodes) from its embeddings
+          of demo frames to the simulator's state: backbone=<name> suite=<name> (both required) [task=]
   list    backbones, suites with their tasks and cameras, protocols, policies
   backbones  one line per backbone: architecture, parameters, GMACs per image (measured),
           embedding size, input size, default weights source and whether it is on disk
@@ -97,6 +101,27 @@ main keys:
 
 example:
   python -m evalkit demos suite=metaworld task=hammer n=25
+""",
+    "probe": """usage: python -m evalkit probe backbone=<name> suite=<name> [task=<name>] [key=value ...]
+
+A rollout-free measure of a representation: a ridge-regression probe from the backbone's
+embeddings of the expert demos' frames (the embedding cache that run fills) to the suite's
+low-dimensional observation at each frame (robot and object state, read from the stored
+simulator states). The last probe.holdout of the demo episodes are held out; of the others,
+the last probe.val pick the regulariser. Prints R² on the held-out episodes with a 95%
+interval from resampling those episodes, and writes one record per task and camera under
+<results_dir>/probes/. Seconds once the embeddings are cached.
+
+required:
+  backbone=<name>        the frozen encoder (python -m evalkit list); backbone.weights=...
+  suite=<name>           metaworld | franka_kitchen | dmc | adroit | trifinger (or a plug-in suite)
+main keys:
+  task=<name> camera=<name> protocol=paper|quick (whose demos and render settings: demos=protocol.demos)
+  probe.holdout=0.2  probe.val=0.25  probe.lambdas=[1e-4,...,1000]  probe.bootstrap=1000
+  results_dir=<dir>  force=true  num_workers=<int>  render.width=/height=
+
+example:
+  python -m evalkit probe backbone=random_vit_s16 backbone.weights=random suite=metaworld task=hammer protocol.demos=10
 """,
     "list": """usage: python -m evalkit list
 
@@ -232,6 +257,10 @@ def _hydra_main() -> None:
         try:
             if cfg.command == "demos":
                 cmd_demos(cfg)
+            elif cfg.command == "probe":
+                from evalkit.probe import probe_config
+
+                probe_config(cfg, _protocol_overrides())
             else:
                 cmd_run(cfg)
         except EvalkitError as exc:
@@ -305,11 +334,15 @@ def main(argv: list[str] | None = None) -> int:
             from evalkit.bench import main as bench_main
 
             return bench_main(rest)
+        if cmd == "pretrain":
+            from evalkit.pretrain.cli import main as pretrain_main
+
+            return pretrain_main(rest)
         if cmd == "check":
             from evalkit.selfcheck import cmd_check
 
             return cmd_check(rest)
-        if cmd not in ("run", "demos"):
+        if cmd not in ("run", "demos", "probe"):
             raise UnknownNameError("command", cmd, COMMANDS)
         check_keys(rest)  # misspelt keys, before Hydra could add or ignore them
         check_values(rest)  # ranges: seed, num_envs, render size, demos n, protocol.*

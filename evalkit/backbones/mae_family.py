@@ -8,7 +8,8 @@ non-encoder keys (docs/adding-a-backbone.md, "File layouts the built-in zoo read
 for all, plus ``to_prior*`` / ``to_posterior*`` for RSP's stochastic prior/posterior nets.
 
 Names: ``<method>`` is the paper's default ViT-S/16 at 224; ``<method>_vit_b16`` and
-``<method>_vit_l16`` the scalability rows. Embedding: the CLS token after the final norm
+``<method>_vit_l16`` the scalability rows. ``tobo_vit_t16``, ``mae_vit_t16`` and ``siammae_vit_t16``
+are the ViT-Ti/16 at 128 px that ``evalkit pretrain pretrain=cpu_tiny`` makes (no released file). Embedding: the CLS token after the final norm
 (``pool=mean``: mean of the normed patch tokens).
 """
 
@@ -62,14 +63,24 @@ METHODS: dict[str, Method] = {
 }
 
 
+PRETRAINED_HERE = ("tobo", "mae", "siammae")
+"""The methods ``evalkit pretrain`` trains, registered also as the ViT-Ti/16 of ``pretrain=cpu_tiny``."""
+TINY_SIZE = 128
+
+
 def _register() -> None:
     for key, m in METHODS.items():
-        for size in ("s16", "b16", "l16"):
+        for size in ("s16", "b16", "l16", "t16"):
+            if size == "t16" and key not in PRETRAINED_HERE:
+                continue
             name = key if size == "s16" else f"{key}_vit_{size}"
+            tiny = size == "t16"  # 128 px: resize 146 (the 256/224 ratio), centre crop 128
             spec = ZooSpec(
                 name=name, method=m.title, arch=VIT_ARCH_IDS[size], build=vit_builder(size), wrap=ZooViT,
-                preprocessing=imagenet_preprocessing(), checkpoint_filter=mae_style_filter(m.drop, f"{m.title} (MAE-format)"),
+                preprocessing=imagenet_preprocessing(**(dict(input_size=TINY_SIZE, resize=146) if tiny else {})),
+                checkpoint_filter=mae_style_filter(m.drop, f"{m.title} (MAE-format)"),
                 layout=MAE_LAYOUT, published=m.published.get(size), homepage=m.homepage,
+                native_size=TINY_SIZE if tiny else 224,
             )
             extra = f"; {m.note}" if m.note and size in m.published else ""
             register_spec(spec, f"{m.title} {SIZE_TITLES[size]} from its MAE-format training file{extra}")

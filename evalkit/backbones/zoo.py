@@ -330,12 +330,13 @@ def mae_style_filter(drop: tuple[str, ...], what: str = "MAE-format") -> Filter:
 # ---- architectures -----------------------------------------------------------------------
 
 VIT_SIZES: dict[str, dict[str, Any]] = {
+    "t16": dict(patch_size=16, embed_dim=192, depth=12, num_heads=3),
     "s16": dict(patch_size=16, embed_dim=384, depth=12, num_heads=6),
     "b16": dict(patch_size=16, embed_dim=768, depth=12, num_heads=12),
     "l16": dict(patch_size=16, embed_dim=1024, depth=24, num_heads=16),
 }
-VIT_ARCH_IDS = {"s16": "vit_small_patch16_224", "b16": "vit_base_patch16_224", "l16": "vit_large_patch16_224"}
-SIZE_TITLES = {"s16": "ViT-S/16", "b16": "ViT-B/16", "l16": "ViT-L/16"}
+VIT_ARCH_IDS = {"t16": "vit_tiny_patch16_128", "s16": "vit_small_patch16_224", "b16": "vit_base_patch16_224", "l16": "vit_large_patch16_224"}
+SIZE_TITLES = {"t16": "ViT-Ti/16 (128 px)", "s16": "ViT-S/16", "b16": "ViT-B/16", "l16": "ViT-L/16"}
 
 
 def vit_builder(size: str, **changes: Any) -> Callable[[int], torch.nn.Module]:

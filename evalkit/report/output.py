@@ -8,7 +8,9 @@ import math
 from pathlib import Path
 from typing import Any
 
+from evalkit.errors import EvalkitError
 from evalkit.fileio import atomic_write_bytes
+from evalkit.report.probes import probe_tables
 from evalkit.report.options import PAPER_DIR, REPORT_HELP, ReportOptions, parse_args
 from evalkit.report.samples import load_samples
 from evalkit.report.tables import Table, per_task_tables
@@ -158,8 +160,15 @@ def _style_bar_axes(ax: Any, t: Table, rows: list[str], has_paper: bool) -> None
 
 
 def build_report(opts: ReportOptions) -> tuple[list[Table], list[str]]:
-    """Every table of the report, and warnings."""
-    samples, warnings = load_samples(opts)
+    """Every table of the report, and warnings (a results folder with probe records only
+    reports those)."""
+    probes, probe_warnings = probe_tables(opts)  # evalkit probe's records, beside the BC tables
+    try:
+        samples, warnings = load_samples(opts)
+    except EvalkitError as exc:
+        if not probes:
+            raise
+        return probes, [str(exc), *probe_warnings]
     tables = per_task_tables(samples, opts)
     paper_dir = opts.paper_dir or (opts.results_dir / "paper" if (opts.results_dir / "paper").is_dir() else PAPER_DIR)
     if opts.tables != "none":
@@ -168,7 +177,7 @@ def build_report(opts: ReportOptions) -> tuple[list[Table], list[str]]:
             tables += paper_tables(samples, paper, opts)
         else:
             warnings.append(f"no published numbers at {paper_dir} (paper=<dir>)")
-    return tables, warnings
+    return tables + probes, warnings + probe_warnings
 
 
 def write_report(tables: list[Table], opts: ReportOptions) -> list[Path]:
