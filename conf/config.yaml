@@ -19,7 +19,7 @@ force: false          # run again even if the cell's record exists
 results_dir: ./results
 device: cpu           # torch device for the backbone and the policy
 num_envs: null        # environments stepped together in rollouts (null: all episodes at once)
-num_workers: null     # processes that step and render them (null: one per core; 0: in this process)
+num_workers: null     # processes that record demos and step/render rollouts (null: one per core; 0: in this process)
 cache_frames: true    # keep re-rendered demo frames on disk under EVALKIT_HOME (large)
 demos_path: null      # a folder of demos recorded elsewhere (franka_kitchen: R3M's <camera>/<task>.pickle); null: the expert's
 render:

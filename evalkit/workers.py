@@ -66,14 +66,16 @@ def _start_method() -> str | None:
 
 def resolve_num_workers(num_workers: int | None, num_envs: int) -> int:
     """Worker processes for ``num_envs`` environments: ``None`` (auto) is one per usable core, at
-    most one per environment; ``0`` steps them in this process, as does a process that cannot
-    spawn workers (:func:`can_spawn`)."""
+    most one per environment, and none where that leaves one (a single worker steps the
+    environments one after another, as this process would, and only adds its start-up); ``0``
+    steps them in this process, as does a process that cannot spawn workers (:func:`can_spawn`)."""
     wanted = usable_cores() if num_workers is None else int(num_workers)
     if wanted > 0 and not can_spawn():
         log.info("rollouts in this process: its multiprocessing start method (%s) cannot spawn workers",
                  _start_method())
         return 0
-    return max(0, min(wanted, num_envs))
+    workers = max(0, min(wanted, num_envs))
+    return 0 if num_workers is None and workers == 1 else workers
 
 
 @dataclass

@@ -75,7 +75,8 @@ def test_worker_rollouts_equal_in_process_rollouts(suite_name, task, backbone_na
 
 def test_num_workers_auto_is_one_per_core_at_most_one_per_env():
     assert resolve_num_workers(0, 10) == 0 and resolve_num_workers(3, 2) == 2 and resolve_num_workers(4, 10) == 4
-    assert 1 <= resolve_num_workers(None, 10) <= 10 and resolve_num_workers(None, 1) == 1
+    assert 1 <= resolve_num_workers(None, 10) <= 10
+    assert resolve_num_workers(None, 1) == 0 and resolve_num_workers(1, 1) == 1  # auto: no lone worker
 
 
 def test_a_process_that_cannot_spawn_steps_in_process(monkeypatch):
