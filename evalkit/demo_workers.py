@@ -17,13 +17,13 @@ from __future__ import annotations
 
 import logging
 import os
-import traceback
 from collections import deque
 from typing import Any, Iterable, Iterator
 
 from evalkit.envs.base import Suite
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
+from evalkit.rollout_worker import send_failure
 
 log = logging.getLogger(__name__)
 
@@ -61,11 +61,7 @@ def _worker_main(conn: Any, suite_name: str, task: str, noise: float, render: Re
     except (EOFError, KeyboardInterrupt):  # the main process went away
         pass
     except BaseException as exc:  # every failure goes back to the main process as one line
-        try:
-            text = str(exc).strip().splitlines()
-            conn.send(("error", f"{type(exc).__name__}: {text[0] if text else ''}", traceback.format_exc()))
-        except (BrokenPipeError, EOFError, OSError):
-            pass
+        send_failure(conn, exc)
 
 
 class DemoWorkers:

@@ -49,11 +49,7 @@ def worker_main(conn: Any, suite_name: str, task: str, render: RenderSettings, c
     except (EOFError, KeyboardInterrupt):  # the main process went away
         pass
     except BaseException as exc:  # every failure goes back to the main process as one line
-        try:
-            text = str(exc).strip().splitlines()
-            conn.send(("error", f"{type(exc).__name__}: {text[0] if text else ''}", traceback.format_exc()))
-        except (BrokenPipeError, EOFError, OSError):
-            pass
+        send_failure(conn, exc)
     finally:
         if shm is not None:
             shm.close()
@@ -113,3 +109,13 @@ class _WorkerServer:
             running = more and not (stop_on_done and result.done)
             out[j] = (result, self.read(j) if running else None)
         return out
+
+
+def send_failure(conn: Any, exc: BaseException) -> None:
+    """Send a worker's failure to the main process: ``("error", "<Type>: <first line>", traceback)``
+    (nothing if the main process is gone)."""
+    try:
+        text = str(exc).strip().splitlines()
+        conn.send(("error", f"{type(exc).__name__}: {text[0] if text else ''}", traceback.format_exc()))
+    except (BrokenPipeError, EOFError, OSError):
+        pass

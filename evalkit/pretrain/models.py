@@ -39,7 +39,7 @@ METHODS = ("mae", "siammae", "tobo")
 LOSSES = ("mse", "cosine")
 
 
-@dataclass(frozen=True)
+@dataclass
 class ModelConfig:
     """The network and the objective.
 

@@ -27,7 +27,7 @@ import logging
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
@@ -40,18 +40,10 @@ log = logging.getLogger(__name__)
 
 
 @dataclass
-class PretrainConfig:
-    """Everything a pretraining run depends on (``python -m evalkit pretrain`` keys ``pretrain.<field>``)."""
+class PretrainConfig(ModelConfig):
+    """Everything a pretraining run depends on (``python -m evalkit pretrain`` keys ``pretrain.<field>``):
+    the network and objective (:class:`~evalkit.pretrain.models.ModelConfig`'s fields), then these."""
 
-    method: str = "tobo"
-    size: str = "s16"
-    input_size: int = 224
-    mask_ratio: float | None = None
-    decoder_dim: int = 512
-    decoder_depth: int = 8
-    decoder_heads: int = 16
-    loss: str = "mse"
-    aux_weight: float = 1.0
     batch_size: int = 64  # frame pairs per optimiser step over all processes, before repeated sampling
     repeats: int = 2  # repeated sampling: pairs drawn per clip and item
     epochs: int = 400
@@ -79,9 +71,7 @@ class PretrainConfig:
     notes: dict[str, Any] = field(default_factory=dict)
 
     def model_config(self) -> ModelConfig:
-        return ModelConfig(method=self.method, size=self.size, input_size=self.input_size,
-                           mask_ratio=self.mask_ratio, decoder_dim=self.decoder_dim, decoder_depth=self.decoder_depth,
-                           decoder_heads=self.decoder_heads, loss=self.loss, aux_weight=self.aux_weight)
+        return ModelConfig(**{f.name: getattr(self, f.name) for f in fields(ModelConfig)})
 
 
 def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict[str, Any]]:
