@@ -45,6 +45,9 @@ benchmarks:
           (fp32 with 0, 1, 2 worker processes, and bf16): [suite=metaworld] [task=button-press-topdown]
           [camera=<name>] [backbone=random_vit_s16] [weights=random|<path>] [episodes=4] [steps=25]
           [workers=[0,1,2]] [backend=egl] [seed=0]
+  scale   the wall time of every paper table for one backbone, projected from the per-core step + render rate
+          of each suite and the embedding rate, both measured here: [suite=<name>,...] [backbone=random_vit_s16]
+          [device=cpu|cuda] [embed_rate=<images/s measured elsewhere>] [workers=15] [frames=30] [batch=64]
 
 Values are read as for run (Hydra's grammar): suite=a,b or suite=[a,b] is a list.
 
@@ -299,7 +302,11 @@ def main(args: list[str]) -> int:
         from evalkit.bench_loop import bench_loop
 
         lines = bench_loop(rest)
+    elif benchmark == "scale":
+        from evalkit.bench_scale import bench_scale
+
+        lines = bench_scale(rest)
     else:
-        raise UnknownNameError("benchmark", benchmark, ("render", "embed", "loop"))
+        raise UnknownNameError("benchmark", benchmark, ("render", "embed", "loop", "scale"))
     print("\n".join(lines), flush=True)
     return 0

@@ -167,3 +167,22 @@ def test_bench_loop_measures_the_naive_loop_and_evalkits_side_by_side(gl_backend
     for r in rows[1:]:
         assert float(r[4]) == pytest.approx(float(r[3]) / rates[0], rel=0.02, abs=0.01)
     assert any(ln.startswith("evalkit fp32 (best) / naive: ") for ln in lines)
+
+
+def test_bench_scale_counts_the_paper_frames_and_projects_from_measured_rates(gl_backend):
+    from evalkit.bench_scale import bench_scale, paper_load
+
+    mw = paper_load("metaworld")  # 5 tasks x top_cap2 x 5 seeds x 20 evaluations x 25 episodes x 500 steps
+    assert (mw.rollout_frames, mw.demo_frames, mw.cells) == (5 * 5 * 20 * 25 * 500, 5 * 25 * 500, 25)
+    fk = paper_load("franka_kitchen")  # 5 tasks x 2 cameras x 4 seeds x 20 evaluations x 50 episodes x 50 steps
+    assert (fk.rollout_frames, fk.cells) == (5 * 2 * 4 * 20 * 50 * 50, 40)
+    lines = bench_scale(["suite=metaworld", "embed_rate=1000", "frames=3", "workers=10", f"backend={gl_backend}"])
+    header, *rows = _rows(lines)
+    assert header[:5] == ["suite", "cells", "rollout frames", "demo frames", "step + render frames/s per core"]
+    (row, total) = rows
+    core = float(row[4])
+    assert core > 0
+    frames = mw.rollout_frames + mw.demo_frames
+    assert abs(float(row[5][:-2]) - frames / (10 * core) / 3600) <= 0.01  # the shown rate is rounded
+    assert row[6] == f"{frames / 1000 / 3600:.2f} h"
+    assert total[0] == "all" and lines[-1].startswith("bound: ")
