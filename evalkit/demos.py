@@ -115,6 +115,10 @@ class DemoSet:
         }
 
 
+SAVE_EVERY_S = 60.0
+"""While recording, the demos so far are stored at least this often (seconds): a stored file's first
+``n`` episodes are what a longer recording keeps, so an interrupted recording goes on from there."""
+
 NOISE_STREAM = 0x6E6F6973
 """Second word of the execution-noise generator's seed, ``default_rng([episode seed, NOISE_STREAM])``:
 the noise of an episode depends only on its seed, and is independent of the env's own draws."""
@@ -238,6 +242,7 @@ def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | Non
             episodes = record(itertools.count(DEMO_SEED_BASE + demos.attempts))
             bar = progress_bar(total=n, initial=len(demos.episodes), desc=f"demos {suite.name}/{task}",
                                unit="demo", enabled=progress, leave=False)
+            saved = time.perf_counter()
             try:
                 while len(demos.episodes) < n and demos.attempts < limit:
                     ep = next(episodes)
@@ -246,6 +251,9 @@ def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | Non
                         demos.episodes.append(ep)
                         bar.update(1)
                     bar.set_postfix(success=f"{demos.success_rate:.2f}")
+                    if time.perf_counter() - saved >= SAVE_EVERY_S:  # a kill loses at most this much work
+                        save_demos(demos, path)
+                        saved = time.perf_counter()
             finally:
                 bar.close()
         save_demos(demos, path)

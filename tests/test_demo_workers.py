@@ -115,3 +115,29 @@ def test_every_suites_experts_record_the_same_file_with_workers(tmp_path, monkey
     serial, _ = _record(tmp_path / "serial", monkeypatch, suite, task, [3], 0.0, 0)
     pooled, _ = _record(tmp_path / "pooled", monkeypatch, suite, task, [3], 0.0, 2)
     assert pooled == serial
+
+
+def test_an_interrupted_recording_keeps_what_it_stored_and_goes_on_from_there(tmp_path, monkeypatch):
+    import evalkit.demos as demos_mod
+
+    monkeypatch.setenv("EVALKIT_HOME", str(tmp_path / "stopped"))
+    monkeypatch.setattr(demos_mod, "SAVE_EVERY_S", 0.0)  # store after every attempt
+    suite = make_suite("franka_kitchen")
+    suite.check_available()
+    real, calls = demos_mod.record_episode, []
+
+    def stopping(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # a kill during the third episode
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(demos_mod, "record_episode", stopping)
+    with pytest.raises(KeyboardInterrupt):
+        ensure_demos(suite, "sdoor_open", 4, progress=False, num_workers=0)
+    path = demo_path(suite, "sdoor_open", suite.make_expert("sdoor_open").name)
+    assert len(load_demos(path).episodes) == 2  # the two finished episodes are on disk
+    monkeypatch.setattr(demos_mod, "record_episode", real)
+    resumed, _ = _record(tmp_path / "stopped", monkeypatch, suite, "sdoor_open", [4], 0.0, 0)
+    straight, _ = _record(tmp_path / "straight", monkeypatch, suite, "sdoor_open", [4], 0.0, 0)
+    assert resumed == straight
