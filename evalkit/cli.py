@@ -51,7 +51,8 @@ commands:
           [results_dir=<dir>] [backbone=a,b] [suite=..] [task=..] [protocol=..] [benchmark=..]
           [cameras=mean|pool|best|separate] [map=<backbone>:<Method>,...] [out=<dir>] (report help: all keys)
   bench   speed figures measured side by side: render (evalkit's render settings against MuJoCo's
-          defaults) | embed (a backbone in fp32 and bf16) (bench help: all keys)
+          defaults) | embed (fp32 and bf16 beside the matmul ceiling) | loop (an eai-vc-style loop against
+          evalkit's rollouts) | scale (the paper tables' projected wall time) (bench help: all keys)
   check   install self-test (under a minute): GL renders, a backbone embeds, a tiny cell trains and
           evaluates, the cache and results folders are writable
 """
