@@ -23,7 +23,7 @@ from typing import Any, Iterable, Iterator
 from evalkit.envs.base import Suite
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
-from evalkit.rollout_worker import send_failure
+from evalkit.rollout_worker import die_with_parent, send_failure
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +33,7 @@ POLL_S = 1.0
 
 def _worker_main(conn: Any, suite_name: str, task: str, noise: float, render: RenderSettings | None) -> None:
     """A worker: answer ``("record", seed)`` and ``("render", (seed, states, camera))`` until ``close``."""
+    die_with_parent()
     try:
         from evalkit.api import quiet_unused_notices
         from evalkit.demos import Episode, record_episode, render_episode

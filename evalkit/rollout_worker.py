@@ -28,6 +28,7 @@ def read_inputs(env: TaskEnv, camera: str | None, proprio: bool
 def worker_main(conn: Any, suite_name: str, task: str, render: RenderSettings, camera: str | None,
                  proprio: bool, indices: list[int], shm_name: str | None, frame_shape: tuple[int, ...]) -> None:
     """A worker: build the environments ``indices``, then answer the main process's commands."""
+    die_with_parent()
     from multiprocessing import shared_memory
 
     shm = None
@@ -118,4 +119,20 @@ def send_failure(conn: Any, exc: BaseException) -> None:
         text = str(exc).strip().splitlines()
         conn.send(("error", f"{type(exc).__name__}: {text[0] if text else ''}", traceback.format_exc()))
     except (BrokenPipeError, EOFError, OSError):
+        pass
+
+
+def die_with_parent() -> None:
+    """Ask Linux to kill this worker when the process that started it dies (``PR_SET_PDEATHSIG``):
+    a main process killed with SIGKILL or SIGTERM leaves no worker computing on. Elsewhere a no-op:
+    there a worker stops at its next read of the closed pipe."""
+    import ctypes
+    import signal
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
         pass

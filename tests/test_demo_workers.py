@@ -141,3 +141,41 @@ def test_an_interrupted_recording_keeps_what_it_stored_and_goes_on_from_there(tm
     resumed, _ = _record(tmp_path / "stopped", monkeypatch, suite, "sdoor_open", [4], 0.0, 0)
     straight, _ = _record(tmp_path / "straight", monkeypatch, suite, "sdoor_open", [4], 0.0, 0)
     assert resumed == straight
+
+
+def test_workers_die_with_a_killed_main_process(tmp_path):
+    """SIGKILL of the main process (nothing of it runs to clean up) stops its demo workers too, even in the
+    middle of an episode (Adroit pen's planner: about a minute of work each, which a worker would
+    otherwise finish before it finds the pipe closed)."""
+    import subprocess
+    import sys
+    import time
+
+    script = (
+        "import sys, time\n"
+        "from evalkit.demo_workers import DemoWorkers\n"
+        "from evalkit.envs import make_suite\n"
+        "pool = DemoWorkers(make_suite('adroit'), 'pen', 2)\n"
+        "for i, (p, conn) in enumerate(pool._workers):\n"
+        "    conn.send(('record', 1_000_000 + i))\n"
+        "time.sleep(1)\n"
+        "print(' '.join(str(p.pid) for p, _ in pool._workers), flush=True)\n"
+        "time.sleep(600)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True,
+                            env={**os.environ, "EVALKIT_HOME": str(tmp_path)})
+    pids = [int(p) for p in proc.stdout.readline().split()]
+    assert len(pids) == 2
+    proc.kill()
+    proc.wait()
+
+    def alive(pid: int) -> bool:
+        try:
+            return open(f"/proc/{pid}/stat").read().split()[2] != "Z"
+        except FileNotFoundError:
+            return False
+
+    deadline = time.time() + 10
+    while any(alive(p) for p in pids) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(p) for p in pids)
