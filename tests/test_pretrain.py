@@ -214,7 +214,7 @@ def test_pretrain_command_resumes_after_kill_9_and_loads_in_the_zoo(tmp_path, gl
     subprocess.run([*base, f"out={tmp_path / 'straight'}"], check=True, env=env, capture_output=True, timeout=900)
     killed = tmp_path / "killed"
     proc = subprocess.Popen([*base, f"out={killed}"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    while not (killed / "checkpoint-1.pth").exists():  # the first epoch's end: 2 steps
+    while not (killed / "checkpoint-last.pth").exists():  # the first epoch's end: 2 steps of 6
         assert proc.poll() is None, "the run ended before its first checkpoint"
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
