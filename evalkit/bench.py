@@ -129,8 +129,10 @@ class RenderFigures:
         return self.frames / (self.render_s + self.step_s)
 
 
-def _measure_render(suite: Any, task: str, camera: str, settings: Any, frames: int, seed: int,
-                    label: str) -> RenderFigures:
+def measure_render(suite: Any, task: str, camera: str, settings: Any, frames: int, seed: int,
+                   label: str) -> RenderFigures:
+    """One environment stepped with seeded random actions and rendered after every step (the first
+    render, which builds the GL context, untimed): step and render seconds, frame variation."""
     env = suite.make_env(task, render=settings)
     try:
         spec = suite.task_spec(task)
@@ -196,7 +198,7 @@ def bench_render(args: list[str]) -> list[str]:
         name = suite.name
         task = suite.check_task(opts.task) if opts.task else suite.tasks[0]
         camera = suite.check_camera(opts.camera) if opts.camera else suite.run_cameras()[0]
-        pair = [_measure_render(suite, task, camera, s, frames, seed, label)
+        pair = [measure_render(suite, task, camera, s, frames, seed, label)
                 for s, label in ((fast, "evalkit"), (slow, "MuJoCo defaults"))]
         for f in pair:
             lines.append(f"| {name} | {task} | {camera} | {f.label} ({f.tag}) | {f.render_fps:.1f} | "
@@ -228,9 +230,8 @@ def bench_embed(args: list[str]) -> list[str]:
     results, rates = {}, {}
     for precision in ("fp32", "bf16"):
         model.precision = precision
-        rates[precision, batch] = _images_per_s(model, images, batch)
-        results[precision] = model.embed(images)
-        rates[precision, 1] = _images_per_s(model, images[:ones], 1)
+        rates[precision, batch], results[precision] = images_per_s(model, images, batch)  # the timed embeddings
+        rates[precision, 1], _ = images_per_s(model, images[:ones], 1)
     for precision, out in results.items():  # NaN weights give NaN embeddings: a cosine of nan, not a figure
         bad = ~torch.isfinite(out.float())
         if bool(bad.any()):
@@ -253,13 +254,14 @@ def bench_embed(args: list[str]) -> list[str]:
     return lines
 
 
-def _images_per_s(model: Any, images: Any, batch: int) -> float:
-    """Images/s of ``model.embed`` over ``images`` in chunks of ``batch`` (after one untimed chunk)."""
+def images_per_s(model: Any, images: Any, batch: int) -> tuple[float, Any]:
+    """Images/s of ``model.embed`` over ``images`` in chunks of ``batch`` (after one untimed chunk),
+    and the embeddings of that timed pass."""
     model.batch_size = batch
     model.embed(images[:batch])  # warm-up: allocator and kernels, not timed
     t0 = time.perf_counter()
-    model.embed(images)
-    return len(images) / (time.perf_counter() - t0)
+    out = model.embed(images)
+    return len(images) / (time.perf_counter() - t0), out
 
 
 def _ceiling_table(model: Any, images: Any, rates: dict[tuple[str, int], float], batch: int) -> list[str]:

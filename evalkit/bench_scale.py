@@ -22,7 +22,6 @@ the simulator-free parts are not counted.
 from __future__ import annotations
 
 import os
-import time
 from dataclasses import dataclass
 from typing import Any, List, Optional
 
@@ -76,42 +75,32 @@ def paper_load(name: str) -> SuiteLoad:
 
 
 def per_core_rate(suite: Any, frames: int, render: Any, seed: int = 0) -> float:
-    """Step + render frames/s of one environment of ``suite``'s first task, this process on one core."""
-    task = suite.tasks[0]
-    camera = suite.run_cameras()[0]
-    spec = suite.task_spec(task)
+    """Step + render frames/s of one environment of ``suite``'s first task (``bench render``'s
+    measurement, :func:`evalkit.bench.measure_render`), this process pinned to one core."""
+    from evalkit.bench import measure_render
+
     before = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     if before:
         os.sched_setaffinity(0, {min(before)})
-    env = suite.make_env(task, render=render)
     try:
-        rng = np.random.default_rng(seed)
-        env.reset(seed)
-        env.render(camera)  # the GL context and the model upload: not timed
-        t0 = time.perf_counter()
-        for _ in range(frames):
-            env.step(rng.uniform(spec.action_low, spec.action_high, size=spec.action_dim).astype(np.float32))
-            env.render(camera)
-        return frames / (time.perf_counter() - t0)
+        return measure_render(suite, suite.tasks[0], suite.run_cameras()[0], render, frames, seed, "").total_fps
     finally:
-        env.close()
         if before:
             os.sched_setaffinity(0, before)
 
 
 def embed_rate(backbone_name: str, device: str, batch: int) -> float:
-    """Images/s of ``backbone_name`` (random weights) on ``device`` at ``batch`` (after a warm-up batch)."""
+    """Images/s of ``backbone_name`` (random weights) on ``device`` at ``batch``, as ``bench embed``
+    measures it (:func:`evalkit.bench.images_per_s`: after a warm-up batch)."""
     import torch
 
     from evalkit.backbones import create_backbone
+    from evalkit.bench import images_per_s
 
     model = create_backbone(backbone_name, weights="random", batch_size=batch, device=device)
     size = model.preprocessing.input_size
     images = torch.from_numpy(np.random.default_rng(0).integers(0, 256, (2 * batch, 3, size, size), dtype=np.uint8))
-    model.embed(images[:batch])
-    t0 = time.perf_counter()
-    model.embed(images)
-    return 2 * batch / (time.perf_counter() - t0)
+    return images_per_s(model, images, batch)[0]
 
 
 def _hours(seconds: float) -> str:

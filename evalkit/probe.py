@@ -194,8 +194,10 @@ def run_probe(spec: Any, settings: ProbeSettings) -> dict[str, Any]:
     from evalkit.cache import EmbeddingCache
     from evalkit.demos import ensure_demos
     from evalkit.fileio import atomic_write_json
+    from evalkit.demo_data import demo_embeddings, demo_state_observations
+    from evalkit.entries import require_finite
     from evalkit.records import git_sha, load_record, package_versions
-    from evalkit.runner import demo_embeddings, demo_state_observations, peak_rss_mib
+    from evalkit.runner import peak_rss_mib
 
     if spec.demos_path:
         raise EvalkitError("probe reads the simulator states of evalkit's own demos; drop demos_path=")
@@ -210,16 +212,14 @@ def run_probe(spec: Any, settings: ProbeSettings) -> dict[str, Any]:
                          noise=spec.protocol.demo_noise, num_workers=spec.num_workers)
     times["demos"] = time.perf_counter() - t0
     cache = EmbeddingCache(progress=spec.progress)
-    if spec.backbone.inputs == "state":
-        embeddings = demo_state_observations(spec, demos, times)
-    else:
-        embeddings = demo_embeddings(spec, demos, cache, times)
     t0 = time.perf_counter()
     states = demo_state_observations(spec, demos, {"embed": 0.0})
     times["states"] = time.perf_counter() - t0
-    for emb in embeddings:
-        if not np.all(np.isfinite(emb)):
-            raise EvalkitError(f"probe: non-finite embeddings of {spec.suite.name}/{spec.task} by {spec.backbone.name}")
+    # the state oracle's "embedding" is the same observation: read once
+    embeddings = states if spec.backbone.inputs == "state" else demo_embeddings(spec, demos, cache, times)
+    for ep, emb in zip(demos.episodes, embeddings):
+        require_finite(emb, f"probe: embeddings of {spec.suite.name}/{spec.task} demo seed {ep.seed} by "
+                            f"{spec.backbone.name} (weights {spec.backbone.weights.source})")
     t0 = time.perf_counter()
     result = probe(embeddings, states, settings, seed=spec.seed)
     times["fit"] = time.perf_counter() - t0

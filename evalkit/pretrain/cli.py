@@ -63,8 +63,10 @@ class PretrainArgs:
 
 
 def presets() -> list[str]:
-    folder = resources.files("evalkit.conf").joinpath("pretrain")
-    return sorted(p.name[: -len(".yaml")] for p in folder.iterdir() if p.name.endswith(".yaml"))
+    """The presets: ``conf/pretrain/*.yaml``, listed as every config group's files are."""
+    from evalkit.arguments import choices
+
+    return choices("pretrain")
 
 
 def build_config(args: list[str]) -> Any:

@@ -8,6 +8,7 @@ later, in a mask shared with DataLoader workers. Also here: :class:`ClipReadErro
 
 from __future__ import annotations
 
+import abc
 import logging
 import math
 import re
@@ -68,7 +69,7 @@ def _shared_mask(n: int) -> torch.Tensor:
     return mask
 
 
-class FrameSource:
+class FrameSource(abc.ABC):
     """What a source of clips provides; subclasses fill ``_names``, ``_lengths``, ``_fps``, ``skipped``.
 
     Corrupt input never stops a run and is never silent. What a subclass rejects while indexing
@@ -142,8 +143,9 @@ class FrameSource:
         got = self._read(i, sorted(set(want)))
         return np.stack([got[t] for t in want])
 
-    def _read(self, i: int, want: list[int]) -> dict[int, np.ndarray]:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _read(self, i: int, want: list[int]) -> dict[int, np.ndarray]:
+        """Frames ``want`` (sorted, distinct) of clip ``i``: ``{index: uint8 [H, W, 3]}``; each source reads its own."""
 
     # ---- failures found after indexing
 
