@@ -30,6 +30,13 @@ fi
 # 2. The virtual environment and the package (editable, so the checkout is what runs).
 if [ ! -x "$VENV/bin/python" ]; then
   "$PYTHON" -c 'import sys; assert sys.version_info >= (3, 11), "evalkit needs Python >= 3.11"'
+  # torch's wheels (CUDA builds, run on the CPU too) and the simulators take ~7.5 GB.
+  probe=$(realpath -m "$VENV"); while [ ! -d "$probe" ]; do probe=$(dirname "$probe"); done
+  free_kb=$(df -Pk "$probe" | awk 'NR==2 {print $4}')
+  if [ "${free_kb:-0}" -lt $((8 * 1024 * 1024)) ]; then
+    echo "setup: a new venv needs ~8 GB free beside $VENV, $((free_kb / 1024 / 1024)) GB free: free disk space or set VENV=<dir> elsewhere" >&2
+    exit 1
+  fi
   "$PYTHON" -m venv "$VENV"
 fi
 "$VENV/bin/python" -m pip install -q --upgrade pip
