@@ -28,7 +28,7 @@ from evalkit.errors import EvalkitError, UnknownNameError, UsageError
 
 log = logging.getLogger("evalkit")
 
-COMMANDS = ("run", "demos", "probe", "pretrain", "list", "backbones", "report", "bench", "check")
+COMMANDS = ("run", "demos", "probe", "propagate", "pretrain", "list", "backbones", "report", "bench", "check")
 
 USAGE = """usage: python -m evalkit <command> [key=value ...]
        python -m evalkit <command> --help     what a command does, its keys, an example
@@ -44,6 +44,9 @@ commands:
           out=<dir> (pretrain help: all keys)
   probe   rollout-free score of a backbone: ridge R² (95% CI over held-out episodes) from its embeddings
           of demo frames to the simulator's state: backbone=<name> suite=<name> (both required) [task=]
+  propagate  video label propagation (DAVIS J&F, VIP mIoU, JHMDB PCK) with frozen patch features, k-NN:
+          backbone=<name> dataset=davis|vip|jhmdb data_root=<folder> [knn=rsp|dino|cropmae] [sweep=grid]
+          (propagate help: all keys)
   list    backbones, suites with their tasks and cameras, protocols, policies
   backbones  one line per backbone: architecture, parameters, GMACs per image (measured),
           embedding size, input size, default weights source and whether it is on disk
@@ -339,6 +342,10 @@ def main(argv: list[str] | None = None) -> int:
             from evalkit.pretrain.cli import main as pretrain_main
 
             return pretrain_main(rest)
+        if cmd == "propagate":
+            from evalkit.propagate.cli import main as propagate_main
+
+            return propagate_main(rest)
         if cmd == "check":
             from evalkit.selfcheck import cmd_check
 

@@ -171,6 +171,42 @@ class Backbone(torch.nn.Module):
             return torch.empty(0, self.embed_dim)
         return torch.cat(outs)
 
+    def forward_patches(self, x: torch.Tensor) -> torch.Tensor:
+        """Patch tokens of preprocessed input ``float [B, 3, H, W]`` -> ``[B, H/p, W/p, D]``.
+
+        ``H`` and ``W`` are multiples of the patch size and need not be the backbone's own
+        input size (ViTs interpolate their position embedding to the grid). Backbones without
+        a patch grid do not override this.
+        """
+        from evalkit.errors import EvalkitError
+
+        raise EvalkitError(f"backbone {self.name} ({self.arch}) has no patch tokens (label propagation needs a "
+                           f"ViT backbone)")
+
+    def patch_tokens(self, images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+        """Patch tokens of ``uint8 [B, 3, H, W]`` frames resized to ``size`` (height, width) -> ``float32
+        [B, h, w, D]`` on the CPU, with this backbone's scaling, normalisation and interpolation (no crop).
+
+        Runs in eval mode under ``torch.inference_mode()`` in chunks of ``batch_size``, as :meth:`embed`.
+        """
+        if images.dtype != torch.uint8 or images.ndim != 4 or images.shape[1] != 3:
+            raise ValueError(f"expected uint8 [B, 3, H, W], got {images.dtype} {tuple(images.shape)}")
+        self.eval()
+        pre, dev = self.preprocessing, self.device
+        mean = torch.tensor(pre.mean).view(1, 3, 1, 1)
+        std = torch.tensor(pre.std).view(1, 3, 1, 1)
+        autocast = (torch.autocast(device_type=dev.type, dtype=torch.bfloat16) if self.precision == "bf16"
+                    else contextlib.nullcontext())
+        outs = []
+        with torch.inference_mode(), autocast:
+            for i in range(0, images.shape[0], self.batch_size):
+                x = images[i : i + self.batch_size].float()
+                if tuple(x.shape[-2:]) != tuple(size):
+                    x = _resize(x, tuple(size), pre.interpolation)
+                x = (x * pre.scale - mean) / std
+                outs.append(self.forward_patches(x.to(dev)).float().cpu())
+        return torch.cat(outs)
+
     def identity(self) -> dict[str, Any]:
         """Everything that determines the embeddings; the embedding cache keys on it."""
         return {

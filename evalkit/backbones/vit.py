@@ -52,6 +52,11 @@ class TimmViT(Backbone):
             return tokens[:, 0]
         return tokens[:, self.net.num_prefix_tokens :].mean(dim=1)
 
+    def forward_patches(self, x: torch.Tensor) -> torch.Tensor:
+        from evalkit.backbones.zoo import vit_patch_tokens
+
+        return vit_patch_tokens(self.net, x)  # MAE's bicubic position-embedding resampling
+
 
 def build_vit(arch_key: str, img_size: int | None = None) -> torch.nn.Module:
     """A headless timm ViT (no classifier, LayerNorm eps 1e-6, qkv bias) for ``arch_key``."""

@@ -106,6 +106,12 @@ class ZooViT(Backbone):
             return tokens[:, self.net.num_prefix_tokens:].mean(dim=1)
         return self.net.forward_head(tokens)
 
+    pos_interpolation: str = "bicubic"
+    """How :meth:`forward_patches` resamples the position embedding (the spec's rule, set by the factory)."""
+
+    def forward_patches(self, x: torch.Tensor) -> torch.Tensor:
+        return vit_patch_tokens(self.net, x, self.pos_interpolation)
+
     def identity(self) -> dict[str, Any]:
         ident = super().identity()
         if self.options:
@@ -212,8 +218,10 @@ def make_zoo_backbone(spec: ZooSpec, weights: str | None = None, **overrides: An
         info = WeightsInfo(source=resolved.source, sha256=resolved.sha256, notes=[*notes, *pos_notes])
         if str(resolved.path) != resolved.source:
             info.notes.insert(0, f"local file {resolved.path}")
-    return spec.wrap(net, name=spec.name, arch=spec.arch, preprocessing=preprocessing, weights=info,
-                     options=opts, **rest)
+    model = spec.wrap(net, name=spec.name, arch=spec.arch, preprocessing=preprocessing, weights=info,
+                      options=opts, **rest)
+    model.pos_interpolation = spec.pos_interpolation
+    return model
 
 
 def _check_materialised(net: torch.nn.Module) -> None:
@@ -265,6 +273,38 @@ def interpolate_pos_embed(pos: torch.Tensor, old: int, new: tuple[int, int], pre
         grid = F.interpolate(grid, size=new, mode="bicubic", align_corners=False)
     grid = grid.permute(0, 2, 3, 1).reshape(1, new[0] * new[1], dim).to(pos.dtype)
     return torch.cat([head, grid], dim=1)
+
+
+def vit_patch_tokens(net: torch.nn.Module, x: torch.Tensor, mode: str = "bicubic") -> torch.Tensor:
+    """A timm ViT's patch tokens after the final norm, ``[B, H/p, W/p, D]``, for input ``[B, 3, H, W]`` of
+    any size that is a multiple of the patch size.
+
+    At another grid than the network's own, the position embedding is resampled to that grid by
+    :func:`interpolate_pos_embed` (``mode``: the backbone's rule, as when a checkpoint is loaded at
+    another resolution) for this forward pass only; the network is left as it was.
+    """
+    pe = net.patch_embed
+    ph, pw = pe.patch_size
+    if x.shape[-2] % ph or x.shape[-1] % pw:
+        raise EvalkitError(f"input {x.shape[-2]}x{x.shape[-1]} is not a multiple of the patch size {ph}x{pw}")
+    grid, own = (x.shape[-2] // ph, x.shape[-1] // pw), tuple(pe.grid_size)
+    prefix = net.num_prefix_tokens
+    if grid == own:
+        tokens = net.forward_features(x)
+    else:
+        if own[0] != own[1]:
+            raise EvalkitError(f"cannot resample a {own[0]}x{own[1]} position embedding (square grids only)")
+        pos = interpolate_pos_embed(net.pos_embed, own[0], grid, 0 if getattr(net, "no_embed_class", False)
+                                    else prefix, mode)
+        saved = (net.pos_embed, pe.img_size, pe.grid_size, pe.num_patches)
+        try:
+            net.pos_embed = torch.nn.Parameter(pos, requires_grad=False)
+            pe.img_size, pe.grid_size, pe.num_patches = tuple(x.shape[-2:]), grid, grid[0] * grid[1]
+            tokens = net.forward_features(x)
+        finally:
+            net.pos_embed = saved[0]
+            pe.img_size, pe.grid_size, pe.num_patches = saved[1:]
+    return tokens[:, prefix:].reshape(x.shape[0], grid[0], grid[1], -1)
 
 
 # ---- helpers for filters ---------------------------------------------------------------

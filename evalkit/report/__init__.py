@@ -3,11 +3,12 @@
 Modules: :mod:`~evalkit.report.options` (arguments, published numbers' folder),
 :mod:`~evalkit.report.samples` (records to per-seed cells), :mod:`~evalkit.report.tables` (our
 tables), :mod:`~evalkit.report.paper` (the paper's layouts), :mod:`~evalkit.report.probes` (the
-probe table from ``evalkit probe``'s records), :mod:`~evalkit.report.output` (writers and the
-command).
+probe table from ``evalkit probe``'s records), :mod:`~evalkit.report.propagation` (the paper's
+label-propagation table from ``evalkit propagate``'s records), :mod:`~evalkit.report.output`
+(writers and the command).
 
-Everything is computed from the records under ``<results_dir>/runs`` and ``<results_dir>/probes``
-(never from logs).
+Everything is computed from the records under ``<results_dir>/runs``, ``<results_dir>/probes`` and
+``<results_dir>/propagation`` (never from logs).
 
 - **Groups.** Records are averaged only within one group: the same protocol, the same
   benchmark id (camera aside, see below) and the same policy. Each group gets its own

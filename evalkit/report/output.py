@@ -11,6 +11,7 @@ from typing import Any
 from evalkit.errors import EvalkitError
 from evalkit.fileio import atomic_write_bytes
 from evalkit.report.probes import probe_tables
+from evalkit.report.propagation import propagation_tables
 from evalkit.report.options import PAPER_DIR, REPORT_HELP, ReportOptions, parse_args
 from evalkit.report.samples import load_samples
 from evalkit.report.tables import Table, per_task_tables
@@ -160,9 +161,13 @@ def _style_bar_axes(ax: Any, t: Table, rows: list[str], has_paper: bool) -> None
 
 
 def build_report(opts: ReportOptions) -> tuple[list[Table], list[str]]:
-    """Every table of the report, and warnings (a results folder with probe records only
+    """Every table of the report, and warnings (a results folder with probe or propagation records only
     reports those)."""
     probes, probe_warnings = probe_tables(opts)  # evalkit probe's records, beside the BC tables
+    paper_dir = opts.paper_dir or (opts.results_dir / "paper" if (opts.results_dir / "paper").is_dir() else PAPER_DIR)
+    paper = load_paper(paper_dir) if paper_dir.is_dir() else []
+    props, prop_warnings = propagation_tables(opts, paper)  # evalkit propagate's records, the paper's table
+    probes, probe_warnings = probes + props, probe_warnings + prop_warnings
     try:
         samples, warnings = load_samples(opts)
     except EvalkitError as exc:
@@ -170,9 +175,7 @@ def build_report(opts: ReportOptions) -> tuple[list[Table], list[str]]:
             raise
         return probes, [str(exc), *probe_warnings]
     tables = per_task_tables(samples, opts)
-    paper_dir = opts.paper_dir or (opts.results_dir / "paper" if (opts.results_dir / "paper").is_dir() else PAPER_DIR)
     if opts.tables != "none":
-        paper = load_paper(paper_dir) if paper_dir.is_dir() else []
         if paper:
             tables += paper_tables(samples, paper, opts)
         else:

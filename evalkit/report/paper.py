@@ -14,6 +14,7 @@ if TYPE_CHECKING:
 
 
 from evalkit.report.options import FEWER_SEEDS, FEWER_TASKS, PAPER_ORDER, ReportOptions
+from evalkit.report.propagation import PROPAGATION_TABLE
 from evalkit.report.samples import Sample, _norm, cell_stats, mean_over_tasks, suite_tasks
 from evalkit.report.tables import Table, _group_notes, _long, expert_notes, fmt, fmt_diff, fmt_paper
 
@@ -69,7 +70,8 @@ def _match_task(paper_task: str, tasks: Iterable[str]) -> list[str]:
 
 
 PM_NOTE = {"ci95": "published ± is the 95% confidence interval", "std": "published ± is the standard deviation "
-           "over seeds (paper text)", "none": "published without ±"}
+           "over seeds (paper text)", "none": "published without ±",
+           "unstated": "published ± of a kind the paper does not state"}
 
 
 def paper_tables(samples: list[Sample], paper: list[PaperRow], opts: ReportOptions) -> list[Table]:
@@ -82,6 +84,8 @@ def paper_tables(samples: list[Sample], paper: list[PaperRow], opts: ReportOptio
     order = {label: i for i, label in enumerate(PAPER_ORDER)}
     for label, prs in sorted(by_table.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0])):
         if wanted == "none" or (isinstance(wanted, list) and label not in wanted):
+            continue
+        if label == PROPAGATION_TABLE:  # evalkit propagate's records: evalkit.report.propagation
             continue
         suites = {p.suite for p in prs}
         # the paper's tables compare vision backbones: the state oracle has its own tables only
