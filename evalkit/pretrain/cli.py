@@ -45,6 +45,8 @@ keys:
   pretrain.<field>=<value>  any field: mask_ratio, batch_size, epochs, blr, warmup_epochs, gap_min, gap_max,
                             crop_scale, aux_weight, loss=mse|cosine, decoder_depth, size=t16|s16|b16,
                             input_size, device=cpu|cuda, precision=auto|bf16|fp32, loader_workers, seed, resume
+  ablations (pretrain.)    mask_ratio, num_bottleneck=1|2|4|8, gap_max=48|96|144, temporal_difference=false,
+                            reference_frames=4 (reference_encoding=joint|separate), aux_weight=0
 several GPUs: torchrun --nproc_per_node=<n> -m evalkit pretrain ...
 
 example:
@@ -75,7 +77,7 @@ def build_config(args: list[str]) -> Any:
     from omegaconf import OmegaConf
 
     from evalkit.arguments import parse_key_values
-    from evalkit.pretrain.models import METHODS
+    from evalkit.pretrain.models import METHODS, check_ablations
     from evalkit.pretrain.train import PretrainConfig
 
     top = [a for a in args if not a.startswith("pretrain.")]
@@ -99,10 +101,26 @@ def build_config(args: list[str]) -> Any:
               **({k: getattr(overrides, k) for k in given} if overrides else {})}
     cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(PretrainConfig), merged))
     cfg.betas, cfg.crop_scale = tuple(cfg.betas), tuple(cfg.crop_scale)
+    check_ablations(cfg)
     cfg.notes = {"preset": opts.pretrain, "decoder": "one self-attention decoder for every path",
                  "loss": {"mse": "MSE on per-patch normalised pixels (released code)",
                           "cosine": "1 - cosine similarity per patch (paper's words)"}[cfg.loss]}
+    cfg.notes.update(ablation_notes(cfg))
     return cfg
+
+
+def ablation_notes(cfg: Any) -> dict[str, str]:
+    """What each ablation set away from the paper's ToBo means here, for the checkpoint's ``args.notes``."""
+    notes = {}
+    if cfg.num_bottleneck > 1:
+        notes["bottleneck"] = f"the CLS token and {cfg.num_bottleneck - 1} register token(s) (reg_token)"
+    if cfg.reference_frames > 1:
+        how = ("one sequence, one bottleneck" if cfg.reference_encoding == "joint"
+               else "each frame alone, one bottleneck per frame")
+        notes["references"] = f"{cfg.reference_frames} frames evenly spaced before the target; {how}"
+    if not cfg.temporal_difference:
+        notes["temporal_difference"] = "none: the target frame is its own reference"
+    return notes
 
 
 def suite_clips(spec: str, episodes: int, camera: str | None, input_size: int) -> tuple[Any, list[np.ndarray], float]:
@@ -170,7 +188,8 @@ def make_dataset(cfg: Any) -> Any:
     else:
         source = parse_source(cfg.data)
     pairs = FramePairs(source, cfg.input_size, repeats=cfg.repeats, gap_min=cfg.gap_min, gap_max=cfg.gap_max,
-                       scale=tuple(cfg.crop_scale), seed=cfg.seed, epoch_length=cfg.epoch_length)
+                       scale=tuple(cfg.crop_scale), seed=cfg.seed, epoch_length=cfg.epoch_length,
+                       reference_frames=cfg.reference_frames, temporal_difference=cfg.temporal_difference)
     return IndexedPairs(pairs)
 
 
@@ -209,6 +228,10 @@ def main(args: list[str]) -> int:
     print(f"pretrain {cfg.method} ({cfg.size}, {cfg.input_size}px): step {ckpt['step']}, epoch {ckpt['epoch']}; "
           f"{'%.1f' % rate if rate else '-'} pairs/s; {flops / 1e9 if flops else float('nan'):.1f} GFLOPs per step; "
           f"checkpoint {last}", flush=True)
+    if cfg.num_bottleneck > 1:
+        print(f"its encoder has {cfg.num_bottleneck - 1} register token(s) (reg_token), which the zoo's ViTs lack: "
+              f"backbone.weights= refuses it", flush=True)
+        return 0
     print(f"evaluate it: python -m evalkit probe backbone={cfg.method}{'' if cfg.size == 's16' else '_vit_' + cfg.size} "
           f"backbone.weights={last} suite=metaworld", flush=True)
     return 0

@@ -2,7 +2,9 @@
 
 - :class:`PairSampler`: the gap between the two frames is uniform in ``[gap_min, gap_max]`` frames
   at 30 fps (ToBo: [4, 96]; its released code draws from [1, 96]), converted to the clip's own
-  rate and clipped to its length;
+  rate and clipped to its length; the ToBo ablations "multiple source frames" (``reference_frames``
+  evenly spaced frames before the target) and "no temporal difference" (the target is its own
+  reference) are its options;
 - :class:`PairAugment` (with :class:`CropBox`): one RandomResizedCrop box and one horizontal flip
   shared by both frames of a pair, then ImageNet mean/std normalisation;
 - :class:`FramePairs`: the ``torch.utils.data.Dataset`` the training loop reads: ``repeats`` pairs
@@ -49,19 +51,36 @@ class PairSampler:
     shorter than ``gap_min + 1`` (converted) frames uses the largest gap that fits. The reference
     is then uniform over the ``length - gap`` positions that leave room for it.
 
+    :meth:`sample_frames` also draws the paper's ablations. With ``reference_frames`` F > 1 ("we
+    randomly sample four source frames"; the paper gives no spacing) the F references and the
+    target are evenly spaced, ``t, t + s, ..., t + F s``, as the released code's
+    ``util/kinetics_mfmae.py`` spaces its frames: the span ``F s`` from the first reference to the
+    target is the gap above, so the stride ``s`` is uniform over ``[ceil(lo / F), hi // F]`` (at
+    least 1); F = 1 is exactly :meth:`sample`. With ``temporal_difference=False`` ("the same frame
+    for both source and target scenes") the target is its own reference, uniform over the clip.
+
     Attributes:
         gap_min: Smallest gap at 30 fps (ToBo's paper: 4; its released code: 1).
-        gap_max: Largest gap at 30 fps (96).
+        gap_max: Largest gap at 30 fps (96; the paper's ablation: 48, 96, 144).
         base_fps: The frame rate the gaps are given at.
+        reference_frames: References before the target (the paper's multi-frame ablation: 4).
+        temporal_difference: False: the target frame is also the reference (gaps unused).
     """
 
     gap_min: int = 4
     gap_max: int = 96
     base_fps: float = BASE_FPS
+    reference_frames: int = 1
+    temporal_difference: bool = True
 
     def __post_init__(self) -> None:
         if not 1 <= self.gap_min <= self.gap_max:
             raise ValueError(f"need 1 <= gap_min <= gap_max, got gap_min={self.gap_min}, gap_max={self.gap_max}")
+        if self.reference_frames < 1:
+            raise ValueError(f"reference_frames must be at least 1, got {self.reference_frames}")
+        if not self.temporal_difference and self.reference_frames > 1:
+            raise ValueError("temporal_difference=False makes the target its own reference; "
+                             "it takes reference_frames=1")
 
     def gap_range(self, length: int, fps: float) -> tuple[int, int]:
         """The smallest and largest gap (in the clip's frames) for a clip of ``length`` frames at ``fps``."""
@@ -78,6 +97,27 @@ class PairSampler:
         gap = int(rng.integers(lo, hi + 1))
         ref = int(rng.integers(0, length - gap))
         return ref, ref + gap
+
+    def sample_frames(self, length: int, fps: float, rng: np.random.Generator) -> list[int]:
+        """The ``reference_frames`` reference indices, then the target's (see the class docstring).
+
+        Raises:
+            ClipReadError: the clip has fewer than ``reference_frames + 1`` frames (skipped, counted).
+        """
+        f = self.reference_frames
+        if not self.temporal_difference:
+            t = int(rng.integers(0, length))
+            return [t, t]
+        if f == 1:
+            return list(self.sample(length, fps, rng))
+        if length < f + 1:
+            raise ClipReadError(f"{length} frames, fewer than reference_frames + 1 = {f + 1}")
+        lo, hi = self.gap_range(length, fps)
+        s_hi = max(1, hi // f)
+        s_lo = min(max(1, -(-lo // f)), s_hi)
+        stride = int(rng.integers(s_lo, s_hi + 1))
+        first = int(rng.integers(0, length - f * stride))
+        return [first + j * stride for j in range(f + 1)]
 
 
 class CropBox(NamedTuple):
@@ -208,15 +248,20 @@ class FramePairs(Dataset):
         interpolation: ``"bicubic"`` or ``"bilinear"``.
         flip_p: Probability of the shared horizontal flip.
         max_attempts: Clips tried for one item before giving up.
+        reference_frames: References per pair (:class:`PairSampler`); 1 is a pair.
+        temporal_difference: False: each pair's reference is its target frame.
 
     Each item is ``{"reference": float32 [repeats, 3, S, S], "target": float32 [repeats, 3, S, S]}``
-    (``S = input_size``); ``target[k]`` lies a gap after ``reference[k]`` in the same clip.
+    (``S = input_size``); ``target[k]`` lies a gap after ``reference[k]`` in the same clip. With
+    ``reference_frames`` F > 1, ``reference`` is ``[repeats, F, 3, S, S]``, the frames in time
+    order, all F + 1 frames of a pair under one crop and flip.
     """
 
     def __init__(self, source: FrameSource, input_size: int = 224, repeats: int = 2, gap_min: int = 4,
                  gap_max: int = 96, scale: tuple[float, float] = (0.5, 1.0), seed: int = 0,
                  epoch_length: int | None = None, *, ratio: tuple[float, float] = (3 / 4, 4 / 3),
-                 interpolation: str = "bicubic", flip_p: float = 0.5, max_attempts: int = 20):
+                 interpolation: str = "bicubic", flip_p: float = 0.5, max_attempts: int = 20,
+                 reference_frames: int = 1, temporal_difference: bool = True):
         if len(source) == 0:
             raise EvalkitError(f"{source.describe()}: no clip to sample pairs from")
         if repeats < 1:
@@ -230,7 +275,8 @@ class FramePairs(Dataset):
         self.seed = int(seed)
         self.epoch_length = None if epoch_length is None else int(epoch_length)
         self.max_attempts = int(max_attempts)
-        self.pair_sampler = PairSampler(gap_min, gap_max)
+        self.pair_sampler = PairSampler(gap_min, gap_max, reference_frames=int(reference_frames),
+                                        temporal_difference=bool(temporal_difference))
         self.augment = PairAugment(input_size, tuple(scale), tuple(ratio), flip_p, interpolation)
         self._epoch = torch.zeros(1, dtype=torch.int64)
         try:
@@ -294,8 +340,9 @@ class FramePairs(Dataset):
 
     def _pairs(self, clip: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
         length, fps = self.source.clip_length(clip), self.source.fps(clip)
-        times = [self.pair_sampler.sample(length, fps, rng) for _ in range(self.repeats)]
-        frames = self.source.frames(clip, [t[0] for t in times] + [t[1] for t in times])
-        r = self.repeats
-        out = [self.augment(frames[[k, r + k]], rng) for k in range(r)]
-        return {"reference": torch.stack([o[0] for o in out]), "target": torch.stack([o[1] for o in out])}
+        times = [self.pair_sampler.sample_frames(length, fps, rng) for _ in range(self.repeats)]
+        per = len(times[0])  # the references, then the target
+        frames = self.source.frames(clip, [t for ts in times for t in ts])
+        out = [self.augment(frames[k * per:(k + 1) * per], rng) for k in range(self.repeats)]
+        refs = [o[0] if per == 2 else o[:-1] for o in out]
+        return {"reference": torch.stack(refs), "target": torch.stack([o[-1] for o in out])}

@@ -19,6 +19,25 @@ every masked position, back in patch order) and predicts the pixels of the maske
   0.9. The SiamMAE path (context: all reference tokens) is an auxiliary loss with weight
   ``aux_weight``, through the same decoder blocks, as the released code shares them.
 
+The ToBo paper's ablation axes (its "Further Analysis" section, Table "Ablation studies Token
+Bottleneck pre-training") are fields here and in :class:`~evalkit.pretrain.train.PretrainConfig`:
+
+- ``num_bottleneck`` (1, 2, 4, 8 in the paper): the paper names no mechanism for more than one
+  bottleneck token; here the extra ``num_bottleneck - 1`` are learnable register tokens (timm's
+  name ``reg_token``, ``[1, B - 1, D]``, no position embedding) that follow the CLS token in every
+  encoder pass, and the reference frame's CLS and register outputs together are the bottleneck:
+  the decoder sees ``B + visible + masked`` tokens. The encoder then has a key the zoo's ViTs lack,
+  so such a checkpoint is refused by ``backbone.weights=`` (``unexpected keys [reg_token]``);
+- ``reference_frames`` (the paper: 4 "randomly sampled source frames"): the frames before the
+  target (spacing: :class:`~evalkit.pretrain.data.PairSampler`). ``reference_encoding=joint``
+  (default) encodes their patches as one sequence behind one CLS (and the registers), the layout
+  of the released code's ``forward_encoder_asym(..., src=True)``, so the bottleneck stays
+  ``num_bottleneck`` tokens; ``separate`` encodes each frame alone and hands the decoder every
+  frame's bottleneck (``F * B`` tokens). Frames share the spatial position embedding (no temporal
+  one, as the released code). Either way the state dict is the default one;
+- the frame gap and "no temporal difference" are data settings (``gap_min``, ``gap_max``,
+  ``temporal_difference``), the masking ratio ``mask_ratio``, the auxiliary loss ``aux_weight``.
+
 Losses: ``mse`` on per-patch normalised pixels over the masked patches (the released code's,
 ``norm_pix_loss``), or ``cosine`` (1 - cosine similarity per masked patch: the ToBo paper's words).
 Masking noise comes from a generator per sample seeded by (seed, step, the sample's global
@@ -37,6 +56,7 @@ from torch import nn
 
 METHODS = ("mae", "siammae", "tobo")
 LOSSES = ("mse", "cosine")
+REFERENCE_ENCODINGS = ("joint", "separate")
 
 
 @dataclass
@@ -51,6 +71,9 @@ class ModelConfig:
         decoder_dim, decoder_depth, decoder_heads: The decoder (the released ToBo code: 512, 8, 16).
         loss: ``mse`` (per-patch normalised pixels) or ``cosine``.
         aux_weight: ToBo's auxiliary SiamMAE loss weight (0: off).
+        num_bottleneck: ToBo's bottleneck tokens: the CLS and ``num_bottleneck - 1`` registers.
+        reference_frames: Reference frames before the target (ToBo and SiamMAE).
+        reference_encoding: ``joint`` (one sequence, one bottleneck) or ``separate`` (one per frame).
     """
 
     method: str = "tobo"
@@ -62,6 +85,9 @@ class ModelConfig:
     decoder_heads: int = 16
     loss: str = "mse"
     aux_weight: float = 1.0
+    num_bottleneck: int = 1
+    reference_frames: int = 1
+    reference_encoding: str = "joint"
 
     @property
     def target_mask_ratio(self) -> float:
@@ -76,6 +102,39 @@ ENCODERS = {
     "s16": dict(patch_size=16, embed_dim=384, depth=12, num_heads=6),
     "b16": dict(patch_size=16, embed_dim=768, depth=12, num_heads=12),
 }
+
+
+def check_ablations(cfg: Any) -> None:
+    """Refuse, in one line, an ablation setting that does not apply to ``cfg.method``.
+
+    ``cfg`` is a :class:`ModelConfig` or anything with its fields (``temporal_difference`` too,
+    if present: the data setting of :class:`~evalkit.pretrain.train.PretrainConfig`).
+
+    Raises:
+        UsageError: naming the key and what it needs.
+    """
+    from evalkit.errors import UsageError
+
+    if cfg.method not in METHODS:
+        raise UsageError(f"unknown method {cfg.method!r}; choose one of {METHODS}")
+    if cfg.loss not in LOSSES:
+        raise UsageError(f"unknown loss {cfg.loss!r}; choose one of {LOSSES}")
+    if cfg.reference_encoding not in REFERENCE_ENCODINGS:
+        raise UsageError(f"unknown reference_encoding {cfg.reference_encoding!r}; choose one of {REFERENCE_ENCODINGS}")
+    if int(cfg.num_bottleneck) < 1 or int(cfg.reference_frames) < 1:
+        raise UsageError(f"num_bottleneck and reference_frames must be at least 1, got {cfg.num_bottleneck} "
+                         f"and {cfg.reference_frames}")
+    if cfg.num_bottleneck > 1 and cfg.method != "tobo":
+        raise UsageError(f"num_bottleneck={cfg.num_bottleneck} is a ToBo ablation; method={cfg.method} takes 1")
+    uses_reference = cfg.method != "mae"
+    if cfg.reference_frames > 1 and not uses_reference:
+        raise UsageError(f"reference_frames={cfg.reference_frames}: method=mae reads no reference frame")
+    if not getattr(cfg, "temporal_difference", True):
+        if not uses_reference:
+            raise UsageError("temporal_difference=false: method=mae reads no reference frame")
+        if cfg.reference_frames > 1:
+            raise UsageError(f"temporal_difference=false makes the target its own reference; it takes "
+                             f"reference_frames=1, got {cfg.reference_frames}")
 
 
 def sincos_pos_embed(dim: int, grid: int, cls: bool = True) -> torch.Tensor:
@@ -115,15 +174,15 @@ class MaskedPretrainer(nn.Module):
         super().__init__()
         from timm.models.vision_transformer import Block, VisionTransformer
 
-        if cfg.method not in METHODS:
-            raise ValueError(f"unknown method {cfg.method!r}; choose one of {METHODS}")
-        if cfg.loss not in LOSSES:
-            raise ValueError(f"unknown loss {cfg.loss!r}; choose one of {LOSSES}")
+        check_ablations(cfg)
         self.cfg = cfg
         kw = ENCODERS[cfg.size]
         vit = VisionTransformer(img_size=cfg.input_size, num_classes=0, global_pool="token", qkv_bias=True, **kw)
         self.patch_embed, self.cls_token, self.pos_embed = vit.patch_embed, vit.cls_token, vit.pos_embed
         self.blocks, self.norm = vit.blocks, vit.norm
+        self.num_prefix = int(cfg.num_bottleneck)  # the CLS token and the registers
+        self.reg_token = (nn.Parameter(torch.zeros(1, self.num_prefix - 1, kw["embed_dim"]))
+                          if self.num_prefix > 1 else None)
         self.patch = kw["patch_size"]
         self.grid = cfg.input_size // self.patch
         n, d, dd = self.grid * self.grid, kw["embed_dim"], cfg.decoder_dim
@@ -146,6 +205,8 @@ class MaskedPretrainer(nn.Module):
         nn.init.xavier_uniform_(w.view(w.shape[0], -1))
         nn.init.normal_(self.cls_token, std=0.02)
         nn.init.normal_(self.mask_token, std=0.02)
+        if self.reg_token is not None:
+            nn.init.normal_(self.reg_token, std=0.02)
         for m in self.modules():
             if isinstance(m, nn.Linear):
                 nn.init.xavier_uniform_(m.weight)
@@ -158,13 +219,32 @@ class MaskedPretrainer(nn.Module):
     # --- encoder ---------------------------------------------------------------------------
 
     def encode(self, imgs: torch.Tensor, keep: torch.Tensor | None = None) -> torch.Tensor:
-        """Normed tokens ``[B, 1 + K, D]`` of ``imgs``: the CLS token, then the patches ``keep``
-        (``[B, K]`` patch indices; None: all of them)."""
-        x = self.patch_embed(imgs) + self.pos_embed[:, 1:]
+        """Normed tokens ``[B, P + K, D]`` of ``imgs``: the CLS token and the registers (``P =
+        num_bottleneck``), then the patches ``keep`` (``[B, K]`` patch indices; None: all of them).
+        ``imgs`` ``[B, F, 3, S, S]`` encodes the F frames' patches as one sequence, in frame order."""
+        frames = imgs.shape[1] if imgs.dim() == 5 else 0
+        x = self.patch_embed(imgs.flatten(0, 1) if frames else imgs) + self.pos_embed[:, 1:]
         if keep is not None:
             x = torch.gather(x, 1, keep.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
+        if frames:
+            x = x.reshape(imgs.shape[0], -1, x.shape[-1])
         cls = (self.cls_token + self.pos_embed[:, :1]).expand(x.shape[0], -1, -1)
-        return self.norm(self.blocks(torch.cat([cls, x], dim=1)))
+        prefix = [cls] if self.reg_token is None else [cls, self.reg_token.expand(x.shape[0], -1, -1)]
+        return self.norm(self.blocks(torch.cat([*prefix, x], dim=1)))
+
+    def encode_reference(self, reference: torch.Tensor) -> tuple[torch.Tensor, int]:
+        """The reference frame(s) encoded whole: (tokens ``[B, C, D]``, the bottleneck first, then the
+        patches of every frame in frame and patch order; the number of bottleneck tokens).
+
+        ``reference`` is ``[B, 3, S, S]`` or ``[B, F, 3, S, S]``; with ``reference_encoding=separate``
+        the F frames are encoded one by one and their bottlenecks are stacked (``F * P`` tokens)."""
+        p = self.num_prefix
+        if reference.dim() == 5 and self.cfg.reference_encoding == "separate":
+            b, f = reference.shape[:2]
+            out = self.encode(reference.flatten(0, 1))  # [B * F, P + N, D]
+            summary = out[:, :p].reshape(b, f * p, -1)
+            return torch.cat([summary, out[:, p:].reshape(b, f * self.num_patches, -1)], dim=1), f * p
+        return self.encode(reference), p
 
     def split(self, noise: torch.Tensor, ratio: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(visible patch indices ``[B, K]``, restore order ``[B, N]``, mask ``[B, N]``: 1 = masked)."""
@@ -178,13 +258,20 @@ class MaskedPretrainer(nn.Module):
 
     # --- decoder ---------------------------------------------------------------------------
 
-    def decoder_tokens(self, context: torch.Tensor, visible: torch.Tensor, restore: torch.Tensor) -> torch.Tensor:
-        """The decoder's input: ``context`` ``[B, C, D]`` (encoder tokens: the CLS first, then patches
-        in patch order), then the target's visible patch tokens ``[B, K, D]`` and mask tokens, in
-        patch order; all embedded to the decoder width with their positions."""
+    def decoder_tokens(self, context: torch.Tensor, visible: torch.Tensor, restore: torch.Tensor,
+                       n_summary: int = 1) -> torch.Tensor:
+        """The decoder's input: ``context`` ``[B, C, D]`` (encoder tokens: ``n_summary`` bottleneck
+        tokens (CLS, registers), then the patches of whole frames in patch order), then the target's
+        visible patch tokens ``[B, K, D]`` and mask tokens, in patch order; all embedded to the
+        decoder width with their positions (a bottleneck token takes the CLS slot's)."""
         ctx = self.decoder_embed(context)
         pos = self.decoder_pos_embed
-        ctx = ctx + (pos[:, : ctx.shape[1]] if ctx.shape[1] > 1 else pos[:, :1])
+        frames, rest = divmod(ctx.shape[1] - n_summary, self.num_patches)
+        if rest or frames < 0:
+            raise ValueError(f"context of {ctx.shape[1]} tokens is not {n_summary} + whole frames "
+                             f"of {self.num_patches}")
+        ctx_pos = torch.cat([pos[:, :1].expand(-1, n_summary, -1), pos[:, 1:].repeat(1, frames, 1)], dim=1)
+        ctx = ctx + ctx_pos
         vis = self.decoder_embed(visible)
         b, k, dd = vis.shape
         masks = self.mask_token.expand(b, self.num_patches - k, -1)
@@ -212,26 +299,36 @@ class MaskedPretrainer(nn.Module):
     # --- objectives ------------------------------------------------------------------------
 
     def forward(self, reference: torch.Tensor, target: torch.Tensor, noise: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Losses of one batch of frame pairs ``[B, 3, S, S]`` (MAE uses ``target`` only);
-        ``noise`` ``[B, N]`` orders the target's patches for masking (:func:`mask_noise`)."""
+        """Losses of one batch of frame pairs ``[B, 3, S, S]`` (MAE uses ``target`` only; with
+        ``reference_frames`` F > 1, ``reference`` is ``[B, F, 3, S, S]``); ``noise`` ``[B, N]``
+        orders the target's patches for masking (:func:`mask_noise`)."""
         keep, restore, mask = self.split(noise, self.cfg.target_mask_ratio)
-        tgt = self.encode(target, keep)  # [B, 1 + K, D]
-        visible = tgt[:, 1:]
+        tgt = self.encode(target, keep)  # [B, P + K, D]
+        visible = tgt[:, self.num_prefix:]
         if self.cfg.method == "mae":
             loss = self.loss_on(self.decode(self.decoder_tokens(tgt[:, :1], visible, restore)), target, mask)
             return {"loss": loss, "main": loss.detach()}
-        ref = self.encode(reference)  # the whole reference frame
+        self._check_reference(reference)
+        ref, n_sum = self.encode_reference(reference)  # the whole reference frame(s)
         if self.cfg.method == "siammae":
-            loss = self.loss_on(self.decode(self.decoder_tokens(ref, visible, restore)), target, mask)
+            loss = self.loss_on(self.decode(self.decoder_tokens(ref, visible, restore, n_sum)), target, mask)
             return {"loss": loss, "main": loss.detach()}
-        main = self.loss_on(self.decode(self.decoder_tokens(ref[:, :1], visible, restore)), target, mask)
+        main = self.loss_on(self.decode(self.decoder_tokens(ref[:, :n_sum], visible, restore, n_sum)), target, mask)
         out = {"main": main.detach()}
         if self.cfg.aux_weight:
-            aux = self.loss_on(self.decode(self.decoder_tokens(ref, visible, restore)), target, mask)
+            aux = self.loss_on(self.decode(self.decoder_tokens(ref, visible, restore, n_sum)), target, mask)
             out["aux"] = aux.detach()
             main = main + self.cfg.aux_weight * aux
         out["loss"] = main
         return out
+
+    def _check_reference(self, reference: torch.Tensor) -> None:
+        """``reference`` holds ``reference_frames`` frames: ``[B, 3, S, S]`` for 1, ``[B, F, 3, S, S]`` else."""
+        f = self.cfg.reference_frames
+        got = reference.shape[1] if reference.dim() == 5 else 1
+        if got != f:
+            raise ValueError(f"reference of shape {tuple(reference.shape)} holds {got} frame(s); "
+                             f"reference_frames={f}")
 
     def encoder_state_dict(self) -> dict[str, Any]:
         """The encoder's tensors alone (what the zoo keeps of a checkpoint)."""

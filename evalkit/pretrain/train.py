@@ -34,7 +34,7 @@ from typing import Any, Callable
 import torch
 
 from evalkit.errors import EvalkitError
-from evalkit.pretrain.models import MaskedPretrainer, ModelConfig, mask_noise
+from evalkit.pretrain.models import MaskedPretrainer, ModelConfig, check_ablations, mask_noise
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +56,7 @@ class PretrainConfig(ModelConfig):
     betas: tuple[float, float] = (0.9, 0.95)
     gap_min: int = 4  # frames at 30 fps
     gap_max: int = 96
+    temporal_difference: bool = True  # False: the target frame is its own reference (the paper's ablation)
     crop_scale: tuple[float, float] = (0.5, 1.0)
     seed: int = 0
     save_every: int = 20  # keep checkpoint-<epoch>.pth every this many epochs
@@ -187,6 +188,7 @@ class _Run:
     """The state of one pretraining run: model, optimiser, position (epoch, batch, step), figures."""
 
     def __init__(self, cfg: PretrainConfig):
+        check_ablations(cfg)
         self.cfg = cfg
         self.dist = init_distributed(cfg.device)
         self.out = Path(cfg.out)
@@ -232,7 +234,8 @@ class _Run:
         """The checkpoint: the MAE-family keys, and where the run is."""
         return {"model": self.core.state_dict(), "optimizer": self.opt.state_dict(), "epoch": self.epoch,
                 "batch": self.batch_done, "step": self.step, "scaler": {},
-                "args": argparse.Namespace(**{**asdict(self.cfg), "world_size": self.dist.world}),
+                "args": argparse.Namespace(**{**asdict(self.cfg), "world_size": self.dist.world,
+                                              "target_mask_ratio": self.cfg.target_mask_ratio}),
                 "flops_per_step": self.flops, "pairs_per_s": self.pairs_per_s}
 
     def loader(self, dataset: Any) -> Any:
