@@ -30,6 +30,7 @@ BUILTIN_MODULES = (
     "evalkit.envs.dmc",
     "evalkit.envs.adroit",
     "evalkit.envs.trifinger",
+    "evalkit.envs.rlbench",
 )
 """The modules of evalkit's own suites (importing one registers its suite)."""
 
