@@ -160,11 +160,15 @@ class EvalConfig:
             trained) runs episodes ``seed + e + j`` (R3M's ``base_seed = seed + epoch``).
         stop_on_done: End an episode when the environment says it is done (mjrl's sampler:
             Adroit pen when the pen drops); ``false`` runs every episode to the horizon.
+        max_steps: End every episode after at most this many steps; ``None`` (every shipped
+            protocol): the task's horizon. For smoke checks and tests, whose numbers are not the
+            protocol's: a set value is named in the benchmark id.
     """
 
     episodes: int = 25
     seed_mode: str = "same"
     stop_on_done: bool = True
+    max_steps: int | None = None
 
     def episode_seeds(self, seed: int, point: EvalPoint) -> list[int]:
         """Seeds of the episodes of the evaluation at ``point``."""
@@ -220,13 +224,16 @@ class ProtocolConfig:
     def as_dict(self) -> dict[str, Any]:
         """The settings a run's numbers depend on, as plain data (records, cells, ids).
 
-        ``demo_noise`` appears only when it is set: a protocol without it has the record cell,
-        settings hash and benchmark id it had before the setting existed. ``seeds`` never does.
+        ``demo_noise`` and ``eval.max_steps`` appear only when they are set: a protocol without
+        them has the record cell, settings hash and benchmark id it had before the settings
+        existed. ``seeds`` never does.
         """
         out = asdict(self)
         out.pop("seeds")
         if not self.demo_noise:
             out.pop("demo_noise")
+        if self.eval.max_steps is None:
+            out["eval"].pop("max_steps")
         return out
 
 

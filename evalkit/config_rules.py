@@ -88,6 +88,7 @@ RULES: dict[str, Rule] = {
     "protocol.train.eval_every": Rule("int", 0),
     "protocol.train.eval_offset": Rule("int", 0),
     "protocol.eval.episodes": Rule("int", 1),
+    "protocol.eval.max_steps": Rule("int", 1, nullable=True),
 }
 """Dotted key (as on the command line) -> its valid values. The one table
 :func:`evalkit.config.validate` and the CLI's check of ``key=value`` arguments

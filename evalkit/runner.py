@@ -212,7 +212,7 @@ def train_and_evaluate(spec: CellSpec, data: TrainingData, times: dict[str, floa
                       spec.policy).to(spec.device)
     evaluator = Evaluator(suite, task, spec.camera, spec.render, spec.backbone,
                           num_envs=spec.num_envs or spec.protocol.eval.episodes, num_workers=spec.num_workers,
-                          device=spec.device,
+                          device=spec.device, max_steps=spec.protocol.eval.max_steps,
                           progress=spec.progress,
                           video_episodes=int(spec.video.get("episodes", 1)) if spec.video.get("enabled") else 0)
     evaluations: list[dict[str, Any]] = []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -13,7 +14,7 @@ import pytest
 SHRUNK = [
     "backbone=tiny_test", "suite=metaworld", "task=button-press-topdown", "protocol=quick",
     "protocol.demos=1", "protocol.eval.episodes=1", "protocol.train.length=2", "protocol.train.eval_every=1",
-    "protocol.train.eval_offset=0", "render.width=64", "render.height=64",
+    "protocol.train.eval_offset=0", "protocol.eval.max_steps=20", "render.width=64", "render.height=64",
 ]
 
 
@@ -28,11 +29,14 @@ def records(results: Path) -> list[Path]:
     return sorted(runs.glob("*.json")) if runs.exists() else []
 
 
-def test_list(tmp_path):
-    out = evalkit("list", home=tmp_path, cwd=tmp_path)
-    assert out.returncode == 0, out.stderr
+def test_list(tmp_path, capsys, monkeypatch):
+    from evalkit.cli import main
+
+    monkeypatch.setenv("EVALKIT_HOME", str(tmp_path))
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
     for word in ("random_vit_s16", "tiny_test", "metaworld", "button-press-topdown", "top_cap2", "paper", "quick"):
-        assert word in out.stdout
+        assert word in out
 
 
 @pytest.mark.parametrize("override, words", [
@@ -55,23 +59,39 @@ def test_unknown_names_are_one_line_errors(tmp_path, override, words, capsys, mo
     assert not records(tmp_path / "res")
 
 
-def test_missing_weights_file(tmp_path):
-    out = evalkit("run", *SHRUNK, "backbone=vit_s16", f"backbone.weights={tmp_path}/none.pth",
-                  f"results_dir={tmp_path / 'res'}", home=tmp_path, cwd=tmp_path)
-    assert out.returncode != 0
-    assert "weights file not found" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+def _run_in_process(args: list[str], tmp_path: Path, capsys, monkeypatch) -> tuple[int, str]:
+    """``evalkit run <args>`` in this process (the errors come before any simulator work): (exit code, stderr)."""
+    from evalkit.cli import main
+
+    monkeypatch.setenv("EVALKIT_HOME", str(tmp_path))
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    try:
+        code = main(["run", *args, f"results_dir={tmp_path / 'res'}"])
+    except SystemExit as exc:  # an error inside the Hydra app exits as the command line does
+        code = exc.code
+    finally:  # Hydra's job logging set up the root logger for this run only
+        root.handlers[:] = handlers
+        root.setLevel(level)
+    return code, capsys.readouterr().err
+
+
+def test_missing_weights_file(tmp_path, capsys, monkeypatch):
+    code, err = _run_in_process([*SHRUNK, "backbone=vit_s16", f"backbone.weights={tmp_path}/none.pth"], tmp_path,
+                                capsys, monkeypatch)
+    assert code != 0
+    assert "weights file not found" in err and len(err.strip().splitlines()) == 1, err
     assert not records(tmp_path / "res")
 
 
-def test_missing_simulator_extra(tmp_path):
-    # A package named metaworld that fails to import stands in for an absent extra.
-    shadow = tmp_path / "shadow" / "metaworld"
-    shadow.mkdir(parents=True)
-    (shadow / "__init__.py").write_text("raise ImportError(\"No module named 'metaworld'\")\n")
-    env = {"PYTHONPATH": f"{shadow.parent}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
-    out = evalkit("run", *SHRUNK, f"results_dir={tmp_path / 'res'}", home=tmp_path, cwd=tmp_path, env=env)
-    assert out.returncode != 0
-    assert "pip install 'evalkit[metaworld]'" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+def test_missing_simulator_extra(tmp_path, capsys, monkeypatch):
+    # None in sys.modules makes `import metaworld` fail as an absent extra does.
+    for name in [m for m in sys.modules if m == "metaworld" or m.startswith("metaworld.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "metaworld", None)
+    code, err = _run_in_process(SHRUNK, tmp_path, capsys, monkeypatch)
+    assert code != 0
+    assert "pip install 'evalkit[metaworld]'" in err and len(err.strip().splitlines()) == 1, err
     assert not records(tmp_path / "res")
 
 
@@ -100,6 +120,8 @@ def test_quick_run_end_to_end_and_reuse(tmp_path, gl_backend):
     assert rec["final"]["success"] == rec["evaluations"][-1]["success"]
     assert rec["protocol"]["differences_from_paper"]["demos"] == 1
     assert "protocol=quick(" in rec["benchmark_id"] and "render=64x64-nosh-norefl-ms0" in rec["benchmark_id"]
+    assert "eval.max_steps=20" in rec["benchmark_id"]  # episodes cut short: not the protocol's numbers
+    assert {ep["steps"] for e in rec["evaluations"] for ep in e["episodes"]} == {20}
     assert rec["demos"]["expert"] == "metaworld-scripted-v3"
     assert rec["benchmark_id"].endswith("|demos=metaworld-scripted-v3")  # who made the demos
     assert len(rec["backbone"]["weights_sha256"]) == 64

@@ -30,3 +30,4 @@ eval:
   episodes: 25
   seed_mode: same         # every evaluation: sample_paths(base_seed=seed), episode j seeded seed + j
   stop_on_done: true      # mjrl's sampler ends a path when the env says done (Adroit pen: the pen dropped)
+  max_steps: null         # the task's horizon (a number cuts every episode short: smoke checks, tests)

@@ -27,3 +27,4 @@ eval:
   episodes: 5
   seed_mode: same
   stop_on_done: true
+  max_steps: null   # the task's horizon
