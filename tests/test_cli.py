@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import logging
 import os
 import subprocess
 import sys
@@ -59,39 +58,23 @@ def test_unknown_names_are_one_line_errors(tmp_path, override, words, capsys, mo
     assert not records(tmp_path / "res")
 
 
-def _run_in_process(args: list[str], tmp_path: Path, capsys, monkeypatch) -> tuple[int, str]:
-    """``evalkit run <args>`` in this process (the errors come before any simulator work): (exit code, stderr)."""
-    from evalkit.cli import main
-
-    monkeypatch.setenv("EVALKIT_HOME", str(tmp_path))
-    root = logging.getLogger()
-    handlers, level = root.handlers[:], root.level
-    try:
-        code = main(["run", *args, f"results_dir={tmp_path / 'res'}"])
-    except SystemExit as exc:  # an error inside the Hydra app exits as the command line does
-        code = exc.code
-    finally:  # Hydra's job logging set up the root logger for this run only
-        root.handlers[:] = handlers
-        root.setLevel(level)
-    return code, capsys.readouterr().err
-
-
-def test_missing_weights_file(tmp_path, capsys, monkeypatch):
-    code, err = _run_in_process([*SHRUNK, "backbone=vit_s16", f"backbone.weights={tmp_path}/none.pth"], tmp_path,
-                                capsys, monkeypatch)
-    assert code != 0
-    assert "weights file not found" in err and len(err.strip().splitlines()) == 1, err
+def test_missing_weights_file(tmp_path):
+    out = evalkit("run", *SHRUNK, "backbone=vit_s16", f"backbone.weights={tmp_path}/none.pth",
+                  f"results_dir={tmp_path / 'res'}", home=tmp_path, cwd=tmp_path)
+    assert out.returncode != 0
+    assert "weights file not found" in out.stderr and len(out.stderr.strip().splitlines()) == 1
     assert not records(tmp_path / "res")
 
 
-def test_missing_simulator_extra(tmp_path, capsys, monkeypatch):
-    # None in sys.modules makes `import metaworld` fail as an absent extra does.
-    for name in [m for m in sys.modules if m == "metaworld" or m.startswith("metaworld.")]:
-        monkeypatch.delitem(sys.modules, name)
-    monkeypatch.setitem(sys.modules, "metaworld", None)
-    code, err = _run_in_process(SHRUNK, tmp_path, capsys, monkeypatch)
-    assert code != 0
-    assert "pip install 'evalkit[metaworld]'" in err and len(err.strip().splitlines()) == 1, err
+def test_missing_simulator_extra(tmp_path):
+    # A package named metaworld that fails to import stands in for an absent extra.
+    shadow = tmp_path / "shadow" / "metaworld"
+    shadow.mkdir(parents=True)
+    (shadow / "__init__.py").write_text("raise ImportError(\"No module named 'metaworld'\")\n")
+    env = {"PYTHONPATH": f"{shadow.parent}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    out = evalkit("run", *SHRUNK, f"results_dir={tmp_path / 'res'}", home=tmp_path, cwd=tmp_path, env=env)
+    assert out.returncode != 0
+    assert "pip install 'evalkit[metaworld]'" in out.stderr and len(out.stderr.strip().splitlines()) == 1
     assert not records(tmp_path / "res")
 
 
