@@ -15,7 +15,8 @@ import torch
 from PIL import Image
 
 from evalkit.propagate import metrics
-from evalkit.propagate.datasets import JhmdbDataset, Video, heat_maps, keypoints_from_maps, make_dataset
+from evalkit.propagate.datasets import JhmdbDataset, Video, make_dataset
+from evalkit.propagate.keypoints import heat_maps, keypoints_from_maps
 from evalkit.propagate.knn import context_frames, propagate, to_label_map, window_mask
 from evalkit.propagate.settings import GRID, KnnSettings, grid_settings, preset
 from evalkit.errors import ValueRangeError

@@ -53,7 +53,7 @@ class TimmViT(Backbone):
         return tokens[:, self.net.num_prefix_tokens :].mean(dim=1)
 
     def forward_patches(self, x: torch.Tensor) -> torch.Tensor:
-        from evalkit.backbones.zoo import vit_patch_tokens
+        from evalkit.backbones.pos_embed import vit_patch_tokens
 
         return vit_patch_tokens(self.net, x)  # MAE's bicubic position-embedding resampling
 

@@ -28,6 +28,8 @@ import torch.nn.functional as F
 
 from evalkit.errors import EvalkitError, UnknownNameError
 from evalkit.propagate import metrics
+from evalkit.propagate.frames import one_hot, read_index_png, resize_nearest
+from evalkit.propagate.keypoints import heat_maps, keypoints_from_maps
 from evalkit.propagate.knn import to_label_map
 
 
@@ -86,49 +88,6 @@ class Video:
     frames: list[Path]
     annotations: list[Path | None] = field(default_factory=list)  # per frame (masks), None where absent
     keypoints: np.ndarray | None = None  # [2, J, T] 0-based pixels (JHMDB)
-
-
-def read_frames(paths: list[Path]) -> np.ndarray:
-    """``uint8 [T, H, W, 3]`` RGB frames."""
-    from PIL import Image
-
-    out = []
-    for p in paths:
-        with Image.open(p) as im:
-            out.append(np.asarray(im.convert("RGB")))
-    shapes = {a.shape for a in out}
-    if len(shapes) != 1:
-        raise EvalkitError(f"frames of {paths[0].parent} differ in size: {sorted(shapes)}")
-    return np.stack(out)
-
-
-def read_index_png(path: Path) -> np.ndarray:
-    """The label indices of a palette (or grey) PNG, ``int64 [H, W]``."""
-    from PIL import Image
-
-    with Image.open(path) as im:
-        a = np.asarray(im)
-    if a.ndim == 3:  # an RGB label image: the class is in the last channel (VIP's converted labels)
-        a = a[..., -1]
-    return a.astype(np.int64)
-
-
-def resize_nearest(labels: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """``labels [H, W]`` resized to ``size`` (height, width) by nearest neighbour (PIL's rule)."""
-    from PIL import Image
-
-    if tuple(labels.shape) == tuple(size):
-        return labels
-    im = Image.fromarray(labels.astype(np.int32), mode="I")
-    return np.asarray(im.resize((size[1], size[0]), Image.NEAREST)).astype(np.int64)
-
-
-def one_hot(labels: np.ndarray, n: int) -> torch.Tensor:
-    """``float [n, H, W]`` one-hot of ``labels [H, W]`` (values outside ``[0, n)`` are all-zero)."""
-    t = torch.from_numpy(labels.astype(np.int64))
-    ok = (t >= 0) & (t < n)
-    out = F.one_hot(t.clamp(0, n - 1), n).permute(2, 0, 1).float()
-    return out * ok[None]
 
 
 class PropagationDataset:
@@ -322,41 +281,6 @@ class VipDataset(PropagationDataset):
     def summarise(self, scores):
         hist = np.sum([np.asarray(s["hist"], np.int64) for s in scores], axis=0)
         return {"miou": metrics.mean_iou(hist)}
-
-
-JHMDB_SIGMA = 0.5
-"""Width of the joints' Gaussian heat maps, in patches (CropMAE ``jhmdb.py``, ``JhmdbSet(sigma=0.5)``)."""
-JHMDB_TOPK = 5
-"""Grid cells whose weighted mean is a joint's position (CropMAE ``test_utils.process_pose(topk=5)``)."""
-
-
-def heat_maps(points: np.ndarray, grid: tuple[int, int], sigma: float = JHMDB_SIGMA) -> torch.Tensor:
-    """``float [1 + J, h, w]``: a background channel (1 where no joint's map reaches) and, per joint at
-    ``points [2, J]`` (x, y in patch units), a Gaussian of peak 1 cut off beyond ``3 * sigma``."""
-    h, w = grid
-    ys, xs = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64),
-                            indexing="ij")
-    maps = []
-    for x, y in torch.from_numpy(np.asarray(points, np.float64)).T:
-        dx, dy = xs - x, ys - y
-        g = torch.exp(-(dx * dx + dy * dy) / (2 * sigma * sigma))
-        g[(dx.abs() > 3 * sigma) | (dy.abs() > 3 * sigma)] = 0
-        maps.append(g)
-    joints = torch.stack(maps).float()
-    return torch.cat([(joints.sum(0) == 0).float()[None], joints])
-
-
-def keypoints_from_maps(maps: torch.Tensor, topk: int = JHMDB_TOPK) -> tuple[np.ndarray, np.ndarray]:
-    """Per joint map ``[J, h, w]``, the weighted mean ``(x, y)`` of its ``topk`` largest cells, ``[2, J]``
-    in patch units, and whether the map is non-zero ``[J]``."""
-    j, h, w = maps.shape
-    flat = maps.reshape(j, -1).double()
-    k = min(topk, flat.shape[1])
-    vals, idx = flat.topk(k, dim=1)
-    weights = vals / vals.sum(1, keepdim=True).clamp_min(1e-300)
-    x = ((idx % w).double() * weights).sum(1)
-    y = ((idx // w).double() * weights).sum(1)
-    return torch.stack([x, y]).numpy(), (flat.sum(1) > 0).numpy()
 
 
 @register_dataset

@@ -22,7 +22,8 @@ import torch
 from evalkit.entries import load_checked, require_finite, save_checked_npy
 from evalkit.fileio import atomic_write_json, file_lock, stable_hash
 from evalkit.paths import inside, subdir
-from evalkit.propagate.datasets import Video, read_frames
+from evalkit.propagate.datasets import Video
+from evalkit.propagate.frames import read_frames
 
 log = logging.getLogger(__name__)
 

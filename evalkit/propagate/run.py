@@ -129,77 +129,105 @@ def _geometry_tag(g: FrameGeometry) -> str:
     return f"{g.rule}{'x'.join(str(s) for s in g.size)}" + (f"m{g.multiple}" if g.rule != "exact" else "")
 
 
-def _compute(cfg: PropagateConfig, ds: PropagationDataset, videos: list[Any], geometry: FrameGeometry,
-             model: Any, bench: str, todo: list[tuple[KnnSettings, dict, Path]]) -> dict[str, dict[str, Any]]:
-    from evalkit.fileio import atomic_write_json
-    from evalkit.propagate.features import FeatureCache
-    from evalkit.records import git_sha, package_versions
-    from evalkit.runner import peak_rss_mib
+@dataclass
+class _Pass:
+    """What one pass over the videos measured, per setting (keyed by :meth:`KnnSettings.tag`)."""
 
-    cache = FeatureCache()
-    scores: dict[str, list[dict[str, Any]]] = {s.tag(): [] for s, _, _ in todo}
-    prop_seconds = {s.tag(): 0.0 for s, _, _ in todo}
-    score_seconds = 0.0
-    frames_total, sizes = 0, set()
-    t_start = time.perf_counter()
+    cache: Any
+    scores: dict[str, list[dict[str, Any]]]
+    prop_seconds: dict[str, float]
+    score_seconds: float = 0.0
+    frames: int = 0
+    sizes: set = field(default_factory=set)
+    started: float = field(default_factory=time.perf_counter)
+
+
+def _propagate_videos(cfg: PropagateConfig, ds: PropagationDataset, videos: list[Any], geometry: FrameGeometry,
+                      model: Any, settings: list[KnnSettings]) -> _Pass:
+    """Features once per video (cached), then every setting's propagation and scores."""
+    from evalkit.propagate.features import FeatureCache
+
+    run = _Pass(FeatureCache(), {s.tag(): [] for s in settings}, {s.tag(): 0.0 for s in settings})
     for i, video in enumerate(videos):
         input_size = geometry.input_size(*first_frame_size(video))
-        feats, frame_size = cache.get_or_compute(model, ds.name, video, input_size)
+        feats, frame_size = run.cache.get_or_compute(model, ds.name, video, input_size)
         grid = tuple(feats.shape[1:3])
-        sizes.add((*frame_size, *input_size, *grid))
+        run.sizes.add((*frame_size, *input_size, *grid))
         first = ds.first_labels(video, frame_size, input_size, grid)
         flat = torch.from_numpy(feats).to(cfg.device).reshape(feats.shape[0], -1, feats.shape[-1])
-        frames_total += len(video.frames)
-        for s, _, _ in todo:
+        run.frames += len(video.frames)
+        for s in settings:
             t0 = time.perf_counter()
             soft = propagate(flat, first.reshape(first.shape[0], -1), grid, s, cfg.budget_mib)
             soft = soft.reshape(soft.shape[0], soft.shape[1], *grid).cpu()
-            prop_seconds[s.tag()] += time.perf_counter() - t0
+            run.prop_seconds[s.tag()] += time.perf_counter() - t0
             t0 = time.perf_counter()
-            scores[s.tag()].append(ds.score(video, soft, frame_size, input_size))
-            score_seconds += time.perf_counter() - t0
+            run.scores[s.tag()].append(ds.score(video, soft, frame_size, input_size))
+            run.score_seconds += time.perf_counter() - t0
         log.info("propagate %s [%d/%d] %s: %d frames", ds.name, i + 1, len(videos), video.name, len(video.frames))
+    return run
+
+
+def _record(cfg: PropagateConfig, ds: PropagationDataset, videos: list[Any], geometry: FrameGeometry, model: Any,
+            bench: str, todo: list[tuple[KnnSettings, dict, Path]], s: KnnSettings, cell: dict,
+            run: _Pass, created: str) -> dict[str, Any]:
+    """The record of setting ``s`` (its metrics checked finite first: no record of an undefined score)."""
+    from evalkit.records import git_sha, package_versions
+    from evalkit.runner import peak_rss_mib
+
+    sc = run.scores[s.tag()]
+    result = ds.summarise(sc)
+    bad = [k for k, v in result.items() if not math.isfinite(v)]
+    if bad:
+        raise EvalkitError(f"{ds.title}: {', '.join(bad)} undefined over {len(videos)} video(s) (nothing to score: "
+                           f"no annotated object, frame or joint after the first frame); no record written")
+    per_video = [{"video": v["video"], "frames": v["frames"],
+                  **{k: round(x, 4) if math.isfinite(x) else None for k, x in ds.summarise([v]).items()}} for v in sc]
+    prop_s = run.prop_seconds[s.tag()]
+    prop_fps = run.frames / prop_s if prop_s > 0 else None
+    cache = run.cache
+    return {
+        "kind": "propagation", "propagation_schema": PROPAGATION_SCHEMA, "created": created,
+        "cell": cell, "benchmark_id": bench,
+        "primary_metric": ds.primary,
+        "metrics": {k: round(v, 4) for k, v in result.items()},
+        "settings": s.as_dict(),
+        "preset": cfg.knn if cfg.sweep == "none" else None,
+        "sweep": ({"grid": [x.tag() for x, _, _ in todo], "size": len(todo)} if cfg.sweep == "grid" else None),
+        "dataset": {"name": ds.name, "title": ds.title, "split": ds.split, "root": str(ds.root),
+                    "videos": len(videos), "frames": run.frames, "geometry": geometry.as_dict(),
+                    "sizes": [{"frame": list(z[0:2]), "input": list(z[2:4]), "grid": list(z[4:6])}
+                              for z in sorted(run.sizes)]},
+        "per_video": per_video,
+        "backbone": {"name": model.name, "arch": model.arch, "inputs": model.inputs,
+                     "weights_source": model.weights.source, "weights_sha256": model.weights.sha256,
+                     "weights_notes": model.weights.notes, "preprocessing": model.preprocessing.as_dict(),
+                     "precision": model.precision,
+                     "pos_interpolation": getattr(model, "pos_interpolation", "bicubic")},
+        "feature_cache": {"hits": cache.stats.hits, "computed": cache.stats.computed,
+                          "frames_extracted": cache.stats.frames_extracted},
+        "seconds": {"features": round(cache.stats.seconds, 3), "propagation": round(prop_s, 3),
+                    "scoring": round(run.score_seconds, 3), "wall": round(time.perf_counter() - run.started, 3)},
+        "frames_per_s": {"features": cache.stats.frames_per_s,
+                         "propagation": round(prop_fps, 3) if prop_fps else None},
+        "memory": {"peak_rss_mib": peak_rss_mib()},
+        "versions": package_versions(),
+        "git_sha": git_sha(),
+        "config": cfg.resolved,
+    }
+
+
+def _compute(cfg: PropagateConfig, ds: PropagationDataset, videos: list[Any], geometry: FrameGeometry,
+             model: Any, bench: str, todo: list[tuple[KnnSettings, dict, Path]]) -> dict[str, dict[str, Any]]:
+    """Propagate with every setting of ``todo`` and write one record each."""
+    from evalkit.fileio import atomic_write_json
+
+    run = _propagate_videos(cfg, ds, videos, geometry, model, [s for s, _, _ in todo])
     created = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    records = [(s, path, _record(cfg, ds, videos, geometry, model, bench, todo, s, cell, run, created))
+               for s, cell, path in todo]  # every setting's metrics checked before any record is written
     out = {}
-    for s, cell, path in todo:
-        sc = scores[s.tag()]
-        result = ds.summarise(sc)
-        bad = [k for k, v in result.items() if not math.isfinite(v)]
-        if bad:
-            raise EvalkitError(f"{ds.title}: {', '.join(bad)} undefined over {len(videos)} video(s) (nothing to score: "
-                               f"no annotated object, frame or joint after the first frame); no record written")
-        per_video = [{"video": v["video"], "frames": v["frames"],
-                      **{k: round(x, 4) if math.isfinite(x) else None for k, x in ds.summarise([v]).items()}} for v in sc]
-        prop_fps = frames_total / prop_seconds[s.tag()] if prop_seconds[s.tag()] > 0 else None
-        record = {
-            "kind": "propagation", "propagation_schema": PROPAGATION_SCHEMA, "created": created,
-            "cell": cell, "benchmark_id": bench,
-            "primary_metric": ds.primary,
-            "metrics": {k: round(v, 4) for k, v in result.items()},
-            "settings": s.as_dict(),
-            "preset": cfg.knn if cfg.sweep == "none" else None,
-            "sweep": ({"grid": [x.tag() for x, _, _ in todo], "size": len(todo)} if cfg.sweep == "grid" else None),
-            "dataset": {"name": ds.name, "title": ds.title, "split": ds.split, "root": str(ds.root),
-                        "videos": len(videos), "frames": frames_total, "geometry": geometry.as_dict(),
-                        "sizes": [{"frame": list(z[0:2]), "input": list(z[2:4]), "grid": list(z[4:6])}
-                                  for z in sorted(sizes)]},
-            "per_video": per_video,
-            "backbone": {"name": model.name, "arch": model.arch, "inputs": model.inputs,
-                         "weights_source": model.weights.source, "weights_sha256": model.weights.sha256,
-                         "weights_notes": model.weights.notes, "preprocessing": model.preprocessing.as_dict(),
-                         "precision": model.precision,
-                         "pos_interpolation": getattr(model, "pos_interpolation", "bicubic")},
-            "feature_cache": {"hits": cache.stats.hits, "computed": cache.stats.computed,
-                              "frames_extracted": cache.stats.frames_extracted},
-            "seconds": {"features": round(cache.stats.seconds, 3), "propagation": round(prop_seconds[s.tag()], 3),
-                        "scoring": round(score_seconds, 3), "wall": round(time.perf_counter() - t_start, 3)},
-            "frames_per_s": {"features": cache.stats.frames_per_s,
-                             "propagation": round(prop_fps, 3) if prop_fps else None},
-            "memory": {"peak_rss_mib": peak_rss_mib()},
-            "versions": package_versions(),
-            "git_sha": git_sha(),
-            "config": cfg.resolved,
-        }
+    for s, path, record in records:
         atomic_write_json(path, record)
         out[s.tag()] = {**record, "_path": str(path)}
     return out
