@@ -38,7 +38,7 @@ def test_progress_scalars_and_videos(tmp_path, tmp_path_factory, gl_backend):
     assert all("_success" in v.name for v in videos)
     assert sorted(rec["videos"]) == sorted(str(v) for v in videos)
     frames = iio.imread(videos[-1], plugin="pyav") if _has("av") else iio.imread(videos[-1])
-    assert frames.shape[0] == 500 and frames.shape[-1] == 3 and frames.std() > 0  # MetaWorld horizon
+    assert frames.shape[0] == 20 and frames.shape[-1] == 3 and frames.std() > 0  # the shrunk run's max_steps
 
     # TensorBoard: the evaluation and loss scalars of this run
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
