@@ -25,10 +25,17 @@ VARIES = {"created", "git_sha", "seconds", "memory", "config", "embedding_cache"
 
 @pytest.mark.sim
 def test_a_record_of_5fa688f_is_written_again_identically(tmp_path, tmp_path_factory, monkeypatch, gl_backend):
+    import torch
+
     monkeypatch.setenv("EVALKIT_HOME", str(shared_home(tmp_path_factory)))
     before = json.loads(FIXTURE.read_text())
-    (now,) = evalkit.evaluate("tiny_test", "metaworld", task="button-press-topdown", protocol=PROTOCOL,
-                              render={"width": 64, "height": 64}, results_dir=str(tmp_path), progress=False)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # the fixture's: another thread count sums floats in another order (returns differ ~1e-7)
+    try:
+        (now,) = evalkit.evaluate("tiny_test", "metaworld", task="button-press-topdown", protocol=PROTOCOL,
+                                  render={"width": 64, "height": 64}, results_dir=str(tmp_path), progress=False)
+    finally:
+        torch.set_num_threads(threads)
     assert Path(now["_path"]).stem.endswith("b133b5dadf")  # the cell hash of the fixture's file name
     now = json.loads(Path(now["_path"]).read_text())  # as written
     assert 100 < now["memory"]["peak_rss_mib"] < 64 * 1024  # the run's peak resident memory is recorded
