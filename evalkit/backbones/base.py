@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar
 
 import torch
 import torch.nn.functional as F
@@ -69,6 +69,20 @@ class Preprocessing:
                 raise ValueError(f"frame {h}x{w} smaller than the crop {self.input_size}")
             top, left = (h - self.input_size) // 2, (w - self.input_size) // 2
             x = x[..., top : top + self.input_size, left : left + self.input_size]
+        return self.normalise(x)
+
+    def resized(self, images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+        """``uint8 [B, 3, H, W]`` resized to ``size`` (height, width) with this interpolation, no
+        crop, then scaled and normalised: ``float32 [B, 3, *size]`` (dense features at any size)."""
+        if images.dtype != torch.uint8 or images.ndim != 4 or images.shape[1] != 3:
+            raise ValueError(f"expected uint8 [B, 3, H, W], got {images.dtype} {tuple(images.shape)}")
+        x = images.float()
+        if tuple(x.shape[-2:]) != tuple(size):
+            x = _resize(x, tuple(size), self.interpolation)
+        return self.normalise(x)
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        """Float frames in 0-255 -> scaled by :attr:`scale`, minus :attr:`mean`, over :attr:`std`."""
         x = x * self.scale
         mean = torch.tensor(self.mean, dtype=x.dtype).view(1, 3, 1, 1)
         std = torch.tensor(self.std, dtype=x.dtype).view(1, 3, 1, 1)
@@ -155,6 +169,15 @@ class Backbone(torch.nn.Module):
 
         Runs in eval mode under ``torch.inference_mode()``, in chunks of ``batch_size``.
         """
+        outs = self._batched(images, self.preprocessing, self.forward_features)
+        if not outs:
+            return torch.empty(0, self.embed_dim)
+        return torch.cat(outs)
+
+    def _batched(self, images: torch.Tensor, prepare: Callable[[torch.Tensor], torch.Tensor],
+                 forward: Callable[[torch.Tensor], torch.Tensor]) -> list[torch.Tensor]:
+        """``forward(prepare(chunk))`` per chunk of ``batch_size`` frames, in eval mode under
+        ``torch.inference_mode()`` (and bf16 autocast for ``precision="bf16"``), each as float32 on the CPU."""
         self.eval()
         outs = []
         dev = self.device
@@ -165,11 +188,9 @@ class Backbone(torch.nn.Module):
         )
         with torch.inference_mode(), autocast:
             for i in range(0, images.shape[0], self.batch_size):
-                x = self.preprocessing(images[i : i + self.batch_size]).to(dev)
-                outs.append(self.forward_features(x).float().cpu())
-        if not outs:
-            return torch.empty(0, self.embed_dim)
-        return torch.cat(outs)
+                x = prepare(images[i : i + self.batch_size]).to(dev)
+                outs.append(forward(x).float().cpu())
+        return outs
 
     def forward_patches(self, x: torch.Tensor) -> torch.Tensor:
         """Patch tokens of preprocessed input ``float [B, 3, H, W]`` -> ``[B, H/p, W/p, D]``.
@@ -191,21 +212,7 @@ class Backbone(torch.nn.Module):
         """
         if images.dtype != torch.uint8 or images.ndim != 4 or images.shape[1] != 3:
             raise ValueError(f"expected uint8 [B, 3, H, W], got {images.dtype} {tuple(images.shape)}")
-        self.eval()
-        pre, dev = self.preprocessing, self.device
-        mean = torch.tensor(pre.mean).view(1, 3, 1, 1)
-        std = torch.tensor(pre.std).view(1, 3, 1, 1)
-        autocast = (torch.autocast(device_type=dev.type, dtype=torch.bfloat16) if self.precision == "bf16"
-                    else contextlib.nullcontext())
-        outs = []
-        with torch.inference_mode(), autocast:
-            for i in range(0, images.shape[0], self.batch_size):
-                x = images[i : i + self.batch_size].float()
-                if tuple(x.shape[-2:]) != tuple(size):
-                    x = _resize(x, tuple(size), pre.interpolation)
-                x = (x * pre.scale - mean) / std
-                outs.append(self.forward_patches(x.to(dev)).float().cpu())
-        return torch.cat(outs)
+        return torch.cat(self._batched(images, lambda x: self.preprocessing.resized(x, size), self.forward_patches))
 
     def identity(self) -> dict[str, Any]:
         """Everything that determines the embeddings; the embedding cache keys on it."""
