@@ -18,6 +18,7 @@ scores of a propagated video. Nothing outside this module branches on a dataset'
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -90,7 +91,7 @@ class Video:
     keypoints: np.ndarray | None = None  # [2, J, T] 0-based pixels (JHMDB)
 
 
-class PropagationDataset:
+class PropagationDataset(abc.ABC):
     """A label-propagation benchmark read from its official layout (see the module docstring)."""
 
     name: ClassVar[str]
@@ -124,25 +125,25 @@ class PropagationDataset:
         if not self.root.is_dir():
             raise self._missing("the folder does not exist")
 
+    @abc.abstractmethod
     def videos(self) -> list[Video]:
         """The videos of the split, each checked for frames and first-frame labels."""
-        raise NotImplementedError
 
     # ---- labels and scores --------------------------------------------------------------------
 
+    @abc.abstractmethod
     def first_labels(self, video: Video, frame_size: tuple[int, int], input_size: tuple[int, int],
                      grid: tuple[int, int]) -> torch.Tensor:
         """``float [C, h, w]``: the first frame's labels on the patch grid."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def score(self, video: Video, soft: torch.Tensor, frame_size: tuple[int, int],
               input_size: tuple[int, int]) -> dict[str, Any]:
         """What :meth:`summarise` needs of one video, from its soft labels ``[T, C, h, w]``."""
-        raise NotImplementedError
 
+    @abc.abstractmethod
     def summarise(self, scores: list[dict[str, Any]]) -> dict[str, float]:
         """The dataset's metrics (percent) over the videos' :meth:`score` results."""
-        raise NotImplementedError
 
 
 DATASETS: dict[str, type[PropagationDataset]] = {}
