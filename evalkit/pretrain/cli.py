@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import sys
 from dataclasses import dataclass, fields
 from importlib import resources
@@ -48,6 +49,10 @@ keys:
   ablations (pretrain.)    mask_ratio, num_bottleneck=1|2|4|8, gap_max=48|96|144, temporal_difference=false,
                             reference_frames=4 (reference_encoding=joint|separate), aux_weight=0
 several GPUs: torchrun --nproc_per_node=<n> -m evalkit pretrain ...
+Slurm:        ... launcher=slurm launcher.nodes=<n> launcher.gpus=<per node> [launcher.partition= launcher.cpus=
+              launcher.time_min= launcher.mem_gb= launcher.account= launcher.qos= launcher.constraint=
+              launcher.setup=[...] launcher.wait=true]: one job, a DDP rank per GPU, requeued and resumed on
+              preemption or time-out; launcher=submitit_local runs the same job here (launcher.tasks=<ranks>)
 
 example:
   python -m evalkit pretrain method=tobo pretrain=cpu_tiny data=suite:metaworld out=runs/tobo_tiny pretrain.steps=200
@@ -211,11 +216,15 @@ def _log_to_stdout() -> Any:
 
 def main(args: list[str]) -> int:
     """``python -m evalkit pretrain ...``."""
+    from evalkit.pretrain.launch import split_launcher, submit
     from evalkit.pretrain.train import load_checkpoint, pretrain
 
     if not args or args[0] in ("-h", "--help", "help"):
         print(USAGE)
         return 0
+    args, launch = split_launcher(args)
+    if launch:
+        return submit(args, launch)
     cfg = build_config(args)
     with _log_to_stdout():
         dataset = make_dataset(cfg)
@@ -223,6 +232,8 @@ def main(args: list[str]) -> int:
         if getattr(source, "skipped_count", 0):
             print(f"pretrain data: {source.describe()}", flush=True)
         last = pretrain(cfg, dataset)
+    if int(os.environ.get("RANK", "0")) != 0:  # one summary per run: rank 0's (torchrun, Slurm)
+        return 0
     ckpt = load_checkpoint(last)
     flops, rate = ckpt.get("flops_per_step"), ckpt.get("pairs_per_s")
     print(f"pretrain {cfg.method} ({cfg.size}, {cfg.input_size}px): step {ckpt['step']}, epoch {ckpt['epoch']}; "

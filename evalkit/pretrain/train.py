@@ -181,6 +181,8 @@ def pretrain(cfg: PretrainConfig, dataset: Any, on_step: Callable[[dict[str, Any
                 save_checkpoint(run.out / f"checkpoint-{run.epoch}.pth", run.state())
     if run.dist.main and not run.last.exists():
         save_checkpoint(run.last, run.state())
+    if run.dist.world > 1:  # every rank returns once rank 0's last checkpoint is on disk
+        torch.distributed.barrier()
     return run.last
 
 
@@ -196,7 +198,9 @@ class _Run:
             self.out.mkdir(parents=True, exist_ok=True)
         self.last = self.out / "checkpoint-last.pth"
         if cfg.device.startswith("cuda"):
-            self.device = torch.device(f"cuda:{self.dist.rank % max(torch.cuda.device_count(), 1)}")
+            # this node's GPU of the rank: LOCAL_RANK (torchrun, the Slurm launcher), else the global rank
+            local = int(os.environ.get("LOCAL_RANK", self.dist.rank))
+            self.device = torch.device(f"cuda:{local % max(torch.cuda.device_count(), 1)}")
         else:
             self.device = torch.device(cfg.device)
         torch.manual_seed(cfg.seed)
