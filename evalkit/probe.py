@@ -235,6 +235,7 @@ def run_probe(spec: Any, settings: ProbeSettings) -> dict[str, Any]:
         "settings": {**settings.__dict__, "lambdas": list(settings.lambdas)},
         "backbone": {"name": spec.backbone.name, "arch": spec.backbone.arch, "inputs": spec.backbone.inputs,
                      "weights_source": spec.backbone.weights.source, "weights_sha256": spec.backbone.weights.sha256,
+                     "weights_notes": spec.backbone.weights.notes,
                      "preprocessing": spec.backbone.preprocessing.as_dict(), "precision": spec.backbone.precision},
         "render": spec.render.quality(),
         "demos": demos.summary(),

@@ -1,6 +1,7 @@
 """The ToBo paper's ablation axes as config values: what the decoder sees for each, the loss going
 down for each on a tiny synthetic video, the multi-frame and same-frame data paths, the values in
-the checkpoint's ``args``, and which ablated checkpoints the zoo loads (or refuses, in one line)."""
+the checkpoint's ``args``, and that the zoo loads the ablated checkpoints (registers included: it
+embeds exactly as the pretrained encoder) and refuses a malformed one in one line."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import argparse
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from evalkit.errors import CheckpointError, UsageError
 from evalkit.pretrain.data import ArraySource, FramePairs, PairSampler
@@ -162,8 +164,8 @@ def test_a_clip_too_short_for_the_references_is_skipped_and_counted():
 class _Clips(torch.utils.data.Dataset):
     """Items of :func:`_video` with ``f`` references (``[2, f, 3, S, S]``, or ``[2, 3, S, S]`` for 1)."""
 
-    def __init__(self, f: int):
-        self.video, self.f = _video(), f
+    def __init__(self, f: int, size: int = 64):
+        self.video, self.f = _video(size=size), f
 
     def __len__(self) -> int:
         return 4
@@ -199,15 +201,97 @@ def _write_t16(path, **changes) -> None:
                            "batch": 0, "args": argparse.Namespace(**vars(cfg))})
 
 
-def test_the_zoo_loads_multi_frame_checkpoints_and_refuses_registers_in_one_line(tmp_path):
+def _one_line_refusal(name: str, path) -> str:
+    from evalkit.backbones import create_backbone
+
+    with pytest.raises(CheckpointError) as err:
+        create_backbone(name, weights=str(path), precision="fp32")
+    assert len(str(err.value).splitlines()) == 1, str(err.value)
+    return str(err.value)
+
+
+def test_the_zoo_loads_multi_frame_and_register_checkpoints_and_refuses_malformed_ones_in_one_line(tmp_path):
     from evalkit.backbones import create_backbone
 
     _write_t16(tmp_path / "multi.pth", reference_frames=4, reference_encoding="separate")
-    create_backbone("tobo_vit_t16", weights=str(tmp_path / "multi.pth"), precision="fp32")
+    plain = create_backbone("tobo_vit_t16", weights=str(tmp_path / "multi.pth"), precision="fp32")
     _write_t16(tmp_path / "regs.pth", num_bottleneck=2)
-    with pytest.raises(CheckpointError) as err:
-        create_backbone("tobo_vit_t16", weights=str(tmp_path / "regs.pth"), precision="fp32")
-    assert "unexpected keys [reg_token]" in str(err.value) and len(str(err.value).splitlines()) == 1
+    regs = create_backbone("tobo_vit_t16", weights=str(tmp_path / "regs.pth"), precision="fp32")
+    assert (regs.net.num_prefix_tokens, regs.net.pos_embed.shape) == (2, (1, 2 + 64, 192))
+    assert any("1 register token(s) (reg_token" in n for n in regs.weights.notes)
+    assert regs.identity()["reg_tokens"] == 1 and "reg_tokens" not in plain.identity()  # plain keys unchanged
+    good = load_checkpoint(tmp_path / "regs.pth")
+
+    def variant(name: str, args: dict | None = None, drop: tuple[str, ...] = (), **model) -> str:
+        ckpt = {**good, "model": {**{k: v for k, v in good["model"].items() if k not in drop}, **model}}
+        if args is not None:
+            ckpt["args"] = argparse.Namespace(**{**vars(good["args"]), **args})
+        save_checkpoint(tmp_path / name, ckpt)
+        return _one_line_refusal("tobo_vit_t16", tmp_path / name)
+
+    assert "unexpected keys [extra_token]" in variant("extra.pth", extra_token=torch.zeros(1, 1, 192))
+    assert "reg_token of shape (1, 1, 100) is not [1, R, 192]" in variant("wide.pth", reg_token=torch.zeros(1, 1, 100))
+    assert "reg_token of shape (1, 192) is not" in variant("flat.pth", reg_token=torch.zeros(1, 192))
+    assert "args say num_bottleneck=2 (1 register(s))" in variant("count.pth", reg_token=torch.zeros(1, 3, 192))
+    no_regs = variant("none.pth", {"num_bottleneck": 4}, ("reg_token",))
+    assert "num_bottleneck=4, but its encoder has no reg_token" in no_regs
+    # registers are ToBo's alone: the other methods' zoo names still refuse the key
+    assert "unexpected keys [reg_token]" in _one_line_refusal("siammae_vit_t16", tmp_path / "regs.pth")
+
+
+T16 = dict(TINY, size="t16", input_size=128)  # the zoo's tobo_vit_t16 (ViT-Ti/16 at 128 px), a tiny decoder
+
+
+def _encoder_at(sd: dict, cfg: PretrainConfig, size: int) -> MaskedPretrainer:
+    """The pretrained encoder at ``size`` px: its patch positions resampled bicubic to the new grid
+    (MAE's rule) here, independently of the zoo; CLS row as it was, registers without position."""
+    model = MaskedPretrainer(ModelConfig(**{**vars(cfg.model_config()), "input_size": size})).eval()
+    enc = {k: v for k, v in sd.items() if not (k == "mask_token" or k.startswith("decoder_"))}
+    pos, old, new = enc["pos_embed"], cfg.input_size // 16, size // 16
+    grid = pos[:, 1:].reshape(1, old, old, -1).permute(0, 3, 1, 2)
+    grid = F.interpolate(grid, size=(new, new), mode="bicubic", align_corners=False)
+    enc["pos_embed"] = torch.cat([pos[:, :1], grid.permute(0, 2, 3, 1).reshape(1, new * new, -1)], dim=1)
+    missing, unexpected = model.load_state_dict(enc, strict=False)
+    assert not unexpected and all(k == "mask_token" or k.startswith("decoder_") for k in missing)
+    return model
+
+
+def test_a_pretrained_four_bottleneck_checkpoint_embeds_in_the_zoo_exactly_as_its_encoder(tmp_path):
+    from evalkit.backbones import create_backbone
+
+    cfg = PretrainConfig(method="tobo", batch_size=2, repeats=2, epochs=1, warmup_epochs=1, steps=2, log_every=100,
+                         out=str(tmp_path), num_bottleneck=4, **T16)
+    last = pretrain(cfg, _Clips(1, size=128))
+    sd = load_checkpoint(last)["model"]
+    assert sd["reg_token"].shape == (1, 3, 192)
+    encoder = _encoder_at(sd, cfg, 128)
+    images = torch.randint(0, 256, (3, 3, 150, 170), dtype=torch.uint8, generator=torch.Generator().manual_seed(0))
+    zoo = create_backbone("tobo_vit_t16", weights=str(last), precision="fp32")
+    assert zoo.identity()["reg_tokens"] == 3 and any("3 register token(s)" in n for n in zoo.weights.notes)
+    with torch.no_grad():
+        own = encoder.encode(zoo.preprocessing(images))  # [B, 4 + 64, D]: CLS, 3 registers, patches
+        dense = encoder.encode(zoo.preprocessing.resized(images, (128, 128)))
+    assert torch.allclose(zoo.embed(images), own[:, 0], rtol=0, atol=1e-6)
+    tokens = zoo.patch_tokens(images, (128, 128))
+    assert tokens.shape == (3, 8, 8, 192)  # the registers are not patches
+    assert torch.allclose(tokens.reshape(3, 64, 192), dense[:, 4:], rtol=0, atol=1e-6)
+    mean = create_backbone("tobo_vit_t16", weights=str(last), precision="fp32", pool="mean")
+    assert torch.allclose(mean.embed(images), own[:, 4:].mean(1), rtol=0, atol=1e-6)
+    # at 160 px the zoo resamples the patch positions and leaves the CLS and register rows alone
+    big = create_backbone("tobo_vit_t16", weights=str(last), precision="fp32", input_size=160, resize=183)
+    assert big.net.pos_embed.shape == (1, 4 + 100, 192) and "interpolated" in big.weights.notes[-1]
+    encoder160 = _encoder_at(sd, cfg, 160)
+    with torch.no_grad():
+        own160 = encoder160.encode(big.preprocessing(images))
+        dense160 = encoder160.encode(zoo.preprocessing.resized(images, (160, 160)))
+    assert torch.allclose(big.embed(images), own160[:, 0], rtol=0, atol=1e-5)
+    tokens160 = zoo.patch_tokens(images, (160, 160))  # label propagation's path: resampled for the pass
+    assert tokens160.shape == (3, 10, 10, 192)
+    assert torch.allclose(tokens160.reshape(3, 100, 192), dense160[:, 4:], rtol=0, atol=1e-5)
+    # the registers matter: without them (or with a position on them) the CLS output differs
+    with torch.no_grad():
+        zoo.net.reg_token.zero_()
+    assert not torch.allclose(zoo.embed(images), own[:, 0], rtol=0, atol=1e-4)
 
 
 @pytest.mark.parametrize("keys, words", [

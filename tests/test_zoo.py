@@ -440,6 +440,32 @@ def test_pos_embed_interpolated_only_when_resolution_differs(shared_dir):
     assert small.embed(frames()).shape == (1, 384)
 
 
+MAE_NAMES = [n for n in ZOO if layout_of(n) == "mae" and n.split("_vit_")[0] in ("tobo", "mae", "siammae")]
+
+
+@pytest.mark.parametrize("name", MAE_NAMES)
+def test_tobo_register_files_map_onto_a_register_vit_of_every_size(name):
+    """``evalkit pretrain``'s ToBo with ``num_bottleneck=3``: every ToBo size builds timm's ViT with 2
+    registers whose keys and shapes are the filtered file's (what the strict load checks); the other
+    methods keep ``reg_token`` as a key their ViT lacks. On ``meta``: shapes only, no bytes."""
+    spec = spec_of(name)
+    with torch.device("meta"):
+        plain = spec.build(spec.native_size).state_dict()
+        dim = plain["cls_token"].shape[-1]
+        ckpt = {"model": {**plain, "reg_token": torch.empty(1, 2, dim), "mask_token": torch.empty(1, 1, 8)},
+                "args": argparse.Namespace(num_bottleneck=3)}
+        sd, notes = spec.checkpoint_filter(ckpt, {})
+        arch = spec.arch_from_weights(sd) if spec.arch_from_weights else {}
+        net = spec.build(spec.native_size, **arch) if arch else spec.build(spec.native_size)
+    own = {k: tuple(v.shape) for k, v in net.state_dict().items()}
+    if name.startswith("tobo"):
+        assert arch == {"reg_tokens": 2} and net.num_prefix_tokens == 3
+        assert own == {k: tuple(v.shape) for k, v in sd.items()}
+        assert sd["pos_embed"].shape[1] == plain["pos_embed"].shape[1] + 2 and any("2 register" in n for n in notes)
+    else:
+        assert set(sd) - set(own) == {"reg_token"}
+
+
 def test_dinov2_at_its_native_resolution_is_not_interpolated(shared_dir):
     path, enc = written("dinov2", shared_dir)
     b = evalkit.create_backbone("dinov2", weights=str(path), input_size=518, resize=518)

@@ -9,9 +9,11 @@ if any. :func:`make_zoo_backbone` does the rest the same way for every backbone:
 1. refuse to run without weights unless ``weights="random"`` (a published file already
    on disk is used; ``weights="published"`` downloads it);
 2. resolve the weights (local path, https URL, ``hf://``; :mod:`evalkit.backbones.sources`);
-3. read the file weights-only, filter it, interpolate the position embedding only when
-   the requested resolution differs from the checkpoint's (logged, recorded in the
-   notes), and load strictly (any other missing/unexpected key or shape is an error).
+3. read the file weights-only, filter it, build the network (with the settings the spec's
+   ``arch_from_weights`` reads from the filtered tensors, e.g. ToBo's register count),
+   interpolate the position embedding only when the requested resolution differs from the
+   checkpoint's (logged, recorded in the notes), and load strictly (any other
+   missing/unexpected key or shape is an error).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import torch
 
 from evalkit.backbones.base import IMAGENET_MEAN, IMAGENET_STD, Backbone, Preprocessing, WeightsInfo, tensor_sha256
 from evalkit.backbones.checkpoint import drop_keys, load_strict, read_checkpoint, strip_prefixes
-from evalkit.backbones.pos_embed import interpolate_pos_embed, vit_patch_tokens
+from evalkit.backbones.pos_embed import interpolate_pos_embed, pos_embed_prefix, vit_patch_tokens
 from evalkit.backbones.registry import register_backbone
 from evalkit.backbones.sources import PublishedWeights, is_present, local_path, resolve_weights
 from evalkit.errors import CheckpointError, EvalkitError
@@ -61,6 +63,8 @@ class ZooSpec:
         published: The published file, where one exists.
         homepage: Where the method's weights are released (quoted in errors).
         options: Extra options ``name -> (default, choices)``, e.g. DINO's ``which``.
+        arch_from_weights: ``f(filtered state dict) -> build keywords`` for what the file itself
+            decides (ToBo: ``reg_tokens``, from ``reg_token``'s shape); None: ``build(input_size)``.
     """
 
     name: str
@@ -78,6 +82,7 @@ class ZooSpec:
     published: PublishedWeights | None = None
     homepage: str = ""
     options: dict[str, tuple[Any, tuple[Any, ...]]] = field(default_factory=dict)
+    arch_from_weights: Callable[[StateDict], dict[str, Any]] | None = None
 
 
 class ZooViT(Backbone):
@@ -116,6 +121,8 @@ class ZooViT(Backbone):
         ident = super().identity()
         if self.options:
             ident["options"] = dict(sorted(self.options.items()))
+        if getattr(self.net, "num_reg_tokens", 0):  # only then: the keys of register-free ViTs stay as they were
+            ident["reg_tokens"] = int(self.net.num_reg_tokens)
         return ident
 
 
@@ -204,24 +211,31 @@ def make_zoo_backbone(spec: ZooSpec, weights: str | None = None, **overrides: An
         info = WeightsInfo(source=f"random(seed={RANDOM_SEED})", sha256=tensor_sha256(sd),
                            notes=[f"random initialisation: not a trained {spec.method} network"])
     else:
-        published = spec.published if spec.published is not None and weights == spec.published.uri else None
-        resolved = resolve_weights(str(weights), sha256=published.sha256 if published else None,
-                                   homepage=(published.homepage or spec.homepage) if published else "")
-        ckpt = read_checkpoint(resolved.path)
-        sd, notes = spec.checkpoint_filter(ckpt, opts)
-        del ckpt
-        with torch.device("meta"):
-            net = spec.build(size)
-        sd, pos_notes = adapt_pos_embed(spec, net, sd, size)
-        load_strict(net, sd, source=str(resolved.path), assign=True)
-        _check_materialised(net)
-        info = WeightsInfo(source=resolved.source, sha256=resolved.sha256, notes=[*notes, *pos_notes])
-        if str(resolved.path) != resolved.source:
-            info.notes.insert(0, f"local file {resolved.path}")
+        net, info = _load_file(spec, str(weights), size, opts)
     model = spec.wrap(net, name=spec.name, arch=spec.arch, preprocessing=preprocessing, weights=info,
                       options=opts, **rest)
     model.pos_interpolation = spec.pos_interpolation
     return model
+
+
+def _load_file(spec: ZooSpec, weights: str, size: int, opts: dict[str, Any]) -> tuple[torch.nn.Module, WeightsInfo]:
+    """The network of ``spec`` at ``size`` holding the file ``weights`` (resolved, filtered, strict)."""
+    published = spec.published if spec.published is not None and weights == spec.published.uri else None
+    resolved = resolve_weights(weights, sha256=published.sha256 if published else None,
+                               homepage=(published.homepage or spec.homepage) if published else "")
+    ckpt = read_checkpoint(resolved.path)
+    sd, notes = spec.checkpoint_filter(ckpt, opts)
+    del ckpt
+    arch = spec.arch_from_weights(sd) if spec.arch_from_weights is not None else {}
+    with torch.device("meta"):
+        net = spec.build(size, **arch) if arch else spec.build(size)
+    sd, pos_notes = adapt_pos_embed(spec, net, sd, size)
+    load_strict(net, sd, source=str(resolved.path), assign=True)
+    _check_materialised(net)
+    info = WeightsInfo(source=resolved.source, sha256=resolved.sha256, notes=[*notes, *pos_notes])
+    if str(resolved.path) != resolved.source:
+        info.notes.insert(0, f"local file {resolved.path}")
+    return net, info
 
 
 def _check_materialised(net: torch.nn.Module) -> None:
@@ -235,14 +249,15 @@ def adapt_pos_embed(spec: ZooSpec, net: torch.nn.Module, sd: StateDict, input_si
     """Interpolate ``pos_embed`` when the requested resolution differs from the checkpoint's.
 
     Only a position embedding of exactly the spec's native grid is interpolated; any other
-    shape is left for the strict load to report.
+    shape is left for the strict load to report. Its rows for the prefix tokens (CLS, registers:
+    :func:`~evalkit.backbones.pos_embed.pos_embed_prefix`) are kept as they are.
     """
     if "pos_embed" not in sd or not hasattr(net, "pos_embed") or spec.native_size is None:
         return sd, []
     got, want = sd["pos_embed"], net.pos_embed
     if tuple(got.shape) == tuple(want.shape) or input_size == spec.native_size:
         return sd, []
-    prefix = 0 if getattr(net, "no_embed_class", False) else net.num_prefix_tokens
+    prefix = pos_embed_prefix(net)
     old = spec.native_size // spec.patch_size
     new = tuple(net.patch_embed.grid_size)
     if got.ndim != 3 or got.shape[1] != old * old + prefix or got.shape[2] != want.shape[2]:
@@ -328,12 +343,13 @@ SIZE_TITLES = {"t16": "ViT-Ti/16 (128 px)", "s16": "ViT-S/16", "b16": "ViT-B/16"
 
 
 def vit_builder(size: str, **changes: Any) -> Callable[[int], torch.nn.Module]:
-    """A builder of a headless timm ViT (qkv bias, LayerNorm eps 1e-6) of ``size``."""
+    """A builder of a headless timm ViT (qkv bias, LayerNorm eps 1e-6) of ``size``; ``build(input_size,
+    **more)`` takes further timm keywords (``reg_tokens``, from :attr:`ZooSpec.arch_from_weights`)."""
 
-    def build(input_size: int) -> torch.nn.Module:
+    def build(input_size: int, **more: Any) -> torch.nn.Module:
         from timm.models.vision_transformer import VisionTransformer
 
-        kw = {**VIT_SIZES[size], **changes}
+        kw = {**VIT_SIZES[size], **changes, **more}
         return VisionTransformer(img_size=input_size, num_classes=0, global_pool="token", qkv_bias=True, **kw)
 
     return build

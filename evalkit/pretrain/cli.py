@@ -240,9 +240,8 @@ def main(args: list[str]) -> int:
           f"{'%.1f' % rate if rate else '-'} pairs/s; {flops / 1e9 if flops else float('nan'):.1f} GFLOPs per step; "
           f"checkpoint {last}", flush=True)
     if cfg.num_bottleneck > 1:
-        print(f"its encoder has {cfg.num_bottleneck - 1} register token(s) (reg_token), which the zoo's ViTs lack: "
-              f"backbone.weights= refuses it", flush=True)
-        return 0
+        print(f"its encoder has {cfg.num_bottleneck - 1} register token(s) (reg_token); the zoo's ToBo backbones "
+              f"load them", flush=True)
     print(f"evaluate it: python -m evalkit probe backbone={cfg.method}{'' if cfg.size == 's16' else '_vit_' + cfg.size} "
           f"backbone.weights={last} suite=metaworld", flush=True)
     return 0

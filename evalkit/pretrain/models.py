@@ -3,7 +3,8 @@
 The encoder is the zoo's own timm ``VisionTransformer`` (its ``patch_embed``, ``cls_token``,
 ``pos_embed``, ``blocks`` and ``norm`` are attributes of :class:`MaskedPretrainer` itself), so a
 checkpoint's ``model`` entry holds the encoder under exactly the key names the zoo's strict
-MAE-format filter reads, beside ``mask_token`` and ``decoder_*``, which that filter drops.
+MAE-format filter reads (``reg_token`` too, with ``num_bottleneck`` > 1: the ToBo filter's), beside
+``mask_token`` and ``decoder_*``, which that filter drops.
 
 The decoder is one stack of self-attention blocks (MAE's: ``decoder_embed``, a fixed 2-D
 sine-cosine ``decoder_pos_embed``, ``decoder_blocks``, ``decoder_norm``, ``decoder_pred``) that
@@ -26,8 +27,9 @@ Bottleneck pre-training") are fields here and in :class:`~evalkit.pretrain.train
   bottleneck token; here the extra ``num_bottleneck - 1`` are learnable register tokens (timm's
   name ``reg_token``, ``[1, B - 1, D]``, no position embedding) that follow the CLS token in every
   encoder pass, and the reference frame's CLS and register outputs together are the bottleneck:
-  the decoder sees ``B + visible + masked`` tokens. The encoder then has a key the zoo's ViTs lack,
-  so such a checkpoint is refused by ``backbone.weights=`` (``unexpected keys [reg_token]``);
+  the decoder sees ``B + visible + masked`` tokens. The zoo's ToBo backbones load such a checkpoint
+  (``backbone.weights=``) as timm's ViT with ``reg_tokens=B - 1``, a zero ``pos_embed`` row per
+  register (:mod:`evalkit.backbones.mae_family`), and embed exactly as :meth:`MaskedPretrainer.encode`;
 - ``reference_frames`` (the paper: 4 "randomly sampled source frames"): the frames before the
   target (spacing: :class:`~evalkit.pretrain.data.PairSampler`). ``reference_encoding=joint``
   (default) encodes their patches as one sequence behind one CLS (and the registers), the layout
