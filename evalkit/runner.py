@@ -31,7 +31,7 @@ from evalkit.render import RenderSettings, gl_backend
 from evalkit.train import train_bc
 
 __all__ = ["CellSpec", "TrainedRun", "TrainingData", "benchmark_id", "build_record", "check_cell", "demo_embeddings",
-           "demo_goal_embeddings", "demo_state_observations", "external_goal_embeddings", "peak_rss_mib", "run_cell",
+           "demo_goal_embeddings", "demo_state_observations", "external_goal_embeddings", "memory_figures", "peak_rss_mib", "run_cell",
            "settings_hash", "train_and_evaluate", "training_data"]
 
 log = logging.getLogger(__name__)
@@ -168,13 +168,33 @@ def _run_new_cell(spec: CellSpec, path: Path) -> dict[str, Any]:
     return record
 
 
-def peak_rss_mib() -> float:
-    """This process's peak resident set size (MiB), as the kernel counts it (``getrusage``)."""
+def peak_rss_mib(who: str = "self") -> float:
+    """Peak resident set size (MiB), as the kernel counts it (``getrusage``): this process's
+    (``who="self"``), or the largest of its finished child processes' (``"children"``: rollout and
+    demo workers, once joined; 0 when none has ended)."""
     import resource
     import sys
 
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux, bytes on macOS
+    which = resource.RUSAGE_SELF if who == "self" else resource.RUSAGE_CHILDREN
+    peak = resource.getrusage(which).ru_maxrss  # KiB on Linux, bytes on macOS
     return round(peak / (2**20 if sys.platform == "darwin" else 2**10), 1)
+
+
+def memory_figures(workers: int) -> dict[str, Any]:
+    """The record's ``memory``: this process's peak, the largest worker's, and a bound on the cell's
+    total: this process plus ``workers`` processes (the most the cell runs at once: its demo workers
+    end before its rollout workers start) each at the largest worker's peak."""
+    main, child = peak_rss_mib(), peak_rss_mib("children")
+    return {"peak_rss_mib": main, "worker_peak_rss_mib": child,
+            "total_peak_rss_mib_bound": round(main + workers * child, 1)}
+
+
+def _most_workers(spec: CellSpec, run: TrainedRun) -> int:
+    """The most worker processes the cell ran at once: its rollout workers, or its demo workers'
+    limit (``num_workers``), whichever is larger."""
+    from evalkit.workers import resolve_num_workers
+
+    return max(int(run.rollout_times.get("workers") or 0), resolve_num_workers(spec.num_workers, 1 << 20))
 
 
 def check_cell(spec: CellSpec) -> None:
@@ -289,7 +309,7 @@ def build_record(spec: CellSpec, data: TrainingData, run: TrainedRun, times: dic
         "embedding_cache": data.cache_stats,
         **({"videos": run.video_files} if run.video_files else {}),
         "seconds": {**{k: round(v, 2) for k, v in times.items()}, "rollout_breakdown": run.rollout_times},
-        "memory": {"peak_rss_mib": peak_rss_mib()},  # this process's peak resident memory so far
+        "memory": memory_figures(_most_workers(spec, run)),  # peak resident memory so far
         "versions": package_versions(suite.versions()),
         "git_sha": git_sha(),
         "config": spec.resolved_config,
