@@ -2,8 +2,8 @@
 
 Default MuJoCo scene settings are very slow on a CPU (Mesa llvmpipe) because of
 shadows, reflections and multisampling. evalkit renders through its own
-``mujoco.Renderer`` per environment with those switched off by default; the
-settings are data (:class:`RenderSettings`) and part of every benchmark id.
+scene per environment (one render context per process and model: :mod:`evalkit.gl_contexts`)
+with those switched off by default; the settings are data (:class:`RenderSettings`) and part of every benchmark id.
 
 The OpenGL backend (``MUJOCO_GL``) must be chosen before MuJoCo is imported:
 :func:`configure_gl` does that from configuration; nothing sets it at import time.
@@ -187,7 +187,11 @@ class TargetBodyCamera:
 
 
 class SceneRenderer:
-    """One ``mujoco.Renderer`` for one model, with evalkit's quality settings applied.
+    """Renders one model's states with evalkit's quality settings applied, as ``mujoco.Renderer`` does.
+
+    Every renderer of a process whose model has the same render content and settings draws through
+    one shared GL and MuJoCo render context (:mod:`evalkit.gl_contexts`: one context per worker, not
+    one per environment); each keeps its own scene.
 
     Args:
         model: The ``mujoco.MjModel`` (its ``vis.quality.offsamples`` and, for free
@@ -195,21 +199,55 @@ class SceneRenderer:
         settings: The render settings.
     """
 
+    MAX_GEOM = 10000  # mujoco.Renderer's default
+
     def __init__(self, model: Any, settings: RenderSettings):
         import mujoco
+
+        from evalkit import gl_contexts
 
         preload_llvm_users()
         self._mujoco = mujoco
         self.model = model
         self.settings = settings
         model.vis.quality.offsamples = settings.offsamples
-        # Offscreen buffer must hold the requested size.
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, settings.width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, settings.height)
-        self._renderer = mujoco.Renderer(model, height=settings.height, width=settings.width)
-        flags = self._renderer.scene.flags
-        flags[mujoco.mjtRndFlag.mjRND_SHADOW] = settings.shadows
-        flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = settings.reflections
+        self._key, self._context = gl_contexts.acquire(model, settings.width, settings.height, settings.shadows)
+        self._scene = mujoco.MjvScene(model, maxgeom=self.MAX_GEOM)
+        self._option = mujoco.MjvOption()
+        self._rect = mujoco.MjrRect(0, 0, settings.width, settings.height)
+
+    def _camera(self, camera: Any) -> Any:
+        """``camera`` as an ``MjvCamera``: a name or id is the model's fixed camera, -1 the free camera."""
+        mujoco = self._mujoco
+        if isinstance(camera, mujoco.MjvCamera):
+            return camera
+        cam_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera) if isinstance(camera, str) \
+            else int(camera)
+        if isinstance(camera, str) and cam_id == -1:
+            raise ValueError(f'The camera "{camera}" does not exist.')
+        if cam_id < -1 or cam_id >= self.model.ncam:
+            raise ValueError(f"The camera id {cam_id} is out of range [-1, {self.model.ncam}).")
+        cam = mujoco.MjvCamera()
+        cam.fixedcamid = cam_id
+        if cam_id == -1:
+            cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+            mujoco.mjv_defaultFreeCamera(self.model, cam)
+        else:
+            cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        return cam
+
+    def _draw(self, data: Any, camera: Any) -> np.ndarray:
+        mujoco = self._mujoco
+        if self._context is None:
+            raise RuntimeError("render cannot be called after close.")
+        mujoco.mjv_updateScene(self.model, data, self._option, None, self._camera(camera),
+                               mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
+        self._apply_flags()
+        self._context.make_current()
+        out = np.empty((self.settings.height, self.settings.width, 3), dtype=np.uint8)
+        mujoco.mjr_render(self._rect, self._scene, self._context.mjr)
+        mujoco.mjr_readPixels(out, None, self._rect, self._context.mjr)
+        return np.flipud(out).copy()
 
     def render(self, data: Any, camera: Any) -> np.ndarray:
         """Render ``data`` from ``camera`` (name, id, ``TargetBodyCamera`` or ``MjvCamera``).
@@ -221,22 +259,26 @@ class SceneRenderer:
             fovy = self.model.vis.global_.fovy
             self.model.vis.global_.fovy = camera.fovy
             try:
-                self._renderer.update_scene(data, camera=camera.to_mjv(self.model, data))
-                self._apply_flags()
-                return self._renderer.render().copy()
+                return self._draw(data, camera.to_mjv(self.model, data))
             finally:
                 self.model.vis.global_.fovy = fovy
-        self._renderer.update_scene(data, camera=camera)
-        self._apply_flags()
-        return self._renderer.render().copy()
+        return self._draw(data, camera)
 
     def _apply_flags(self) -> None:
-        flags = self._renderer.scene.flags
+        flags = self._scene.flags
         flags[self._mujoco.mjtRndFlag.mjRND_SHADOW] = self.settings.shadows
         flags[self._mujoco.mjtRndFlag.mjRND_REFLECTION] = self.settings.reflections
 
     def close(self) -> None:
-        """Free the GL context now (avoids EGL noise at interpreter exit)."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        """Let go of the shared context (the last renderer of a context frees it: avoids EGL noise at exit)."""
+        from evalkit import gl_contexts
+
+        if self._context is not None:
+            self._context = None
+            gl_contexts.release(self._key)
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: modules may be gone
+            pass
