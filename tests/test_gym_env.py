@@ -11,9 +11,11 @@ import evalkit.gym_env as ge
 from evalkit.envs import get_suite_class, list_suites
 
 ALL = [(s, t) for s in list_suites() for t in get_suite_class(s).tasks]
-KNOWN = {("trifinger", "move_cube"): "move_cube's goal (the expert run inside reset) differs by ~2e-5 cm between the "
-                                     "first reset of a fresh env and later ones (pybullet/SimFinger state that "
-                                     "restoreState does not cover), so check_env's same-seed reward check fails"}
+KNOWN = {("trifinger", "move_cube"): "move_cube's goal (the expert run inside reset) moves by ~3e-7 m once any policy "
+                                     "step has run since the env was made (pybullet state that restoreState does not "
+                                     "cover: the restored joints and cube are equal, and zeroing the motor torques or "
+                                     "re-running collision detection does not remove it), so check_env's same-seed "
+                                     "reward check fails"}
 """Known departures from Gymnasium's determinism rules, each failing check_env today (strict xfail)."""
 
 
