@@ -1,4 +1,4 @@
-"""``python -m evalkit bench {render,embed,loop} [key=value ...]``: speed figures measured side by side.
+"""``python -m evalkit bench {render,embed,loop,scale,pool} [key=value ...]``: speed figures measured side by side.
 
 Each benchmark runs the variants it compares in one process, one after the other on the
 same input, and prints their figures and the ratio between them, so a claim such as
@@ -48,6 +48,11 @@ benchmarks:
   scale   the wall time of every paper table for one backbone, projected from the per-core step + render rate
           of each suite and the embedding rate, both measured here: [suite=<name>,...] [backbone=random_vit_s16]
           [device=cpu|cuda] [embed_rate=<images/s measured elsewhere>] [workers=15] [frames=30] [batch=64]
+  pool    env-steps/s of evalkit's rollout worker pool against Gymnasium's AsyncVectorEnv(shared_memory=True)
+          over evalkit's Gymnasium envs, same envs, seeds, actions and process count (and one process per env,
+          and in this process): [suite=metaworld] [task=button-press-topdown] [camera=<name>] [envs=10]
+          [workers=2 (a divisor of envs)] [steps=50] [width=224] [height=224] [per_env=true] [local=true]
+          [backend=egl] [seed=0]
 
 Values are read as for run (Hydra's grammar): suite=a,b or suite=[a,b] is a list.
 
@@ -55,6 +60,7 @@ examples:
   python -m evalkit bench render suite=franka_kitchen frames=20
   python -m evalkit bench embed backbone=random_vit_s16 images=64
   python -m evalkit bench loop suite=metaworld task=button-press-topdown
+  python -m evalkit bench pool suite=metaworld task=button-press-topdown workers=2 envs=10
 """
 
 MUJOCO_DEFAULT_OFFSAMPLES = 4
@@ -308,7 +314,11 @@ def main(args: list[str]) -> int:
         from evalkit.bench_scale import bench_scale
 
         lines = bench_scale(rest)
+    elif benchmark == "pool":
+        from evalkit.bench_pool import bench_pool
+
+        lines = bench_pool(rest)
     else:
-        raise UnknownNameError("benchmark", benchmark, ("render", "embed", "loop", "scale"))
+        raise UnknownNameError("benchmark", benchmark, ("render", "embed", "loop", "scale", "pool"))
     print("\n".join(lines), flush=True)
     return 0

@@ -55,7 +55,8 @@ commands:
           [cameras=mean|pool|best|separate] [map=<backbone>:<Method>,...] [out=<dir>] (report help: all keys)
   bench   speed figures measured side by side: render (evalkit's render settings against MuJoCo's
           defaults) | embed (fp32 and bf16 beside the matmul ceiling) | loop (an eai-vc-style loop against
-          evalkit's rollouts) | scale (the paper tables' projected wall time) (bench help: all keys)
+          evalkit's rollouts) | scale (the paper tables' projected wall time) | pool (evalkit's rollout
+          workers against Gymnasium's AsyncVectorEnv) (bench help: all keys)
   check   install self-test (under a minute): GL renders, a backbone embeds, a tiny cell trains and
           evaluates, the cache and results folders are writable
 """
