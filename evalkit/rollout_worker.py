@@ -17,6 +17,29 @@ from evalkit.envs.base import StepResult, TaskEnv
 from evalkit.render import RenderSettings
 
 
+_WORKER_PEAK_KIB = 0
+"""The largest peak resident size (KiB) seen of this process's worker processes so far."""
+
+
+def note_worker_peak(pid: int) -> None:
+    """Keep worker ``pid``'s peak resident size (``VmHWM`` in ``/proc/<pid>/status``), read by its
+    pool just before the worker is told to stop (Linux; elsewhere nothing is kept)."""
+    global _WORKER_PEAK_KIB
+    try:
+        with open(f"/proc/{int(pid)}/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    _WORKER_PEAK_KIB = max(_WORKER_PEAK_KIB, int(line.split()[1]))
+                    return
+    except (OSError, ValueError):
+        return
+
+
+def worker_peak_rss_mib() -> float:
+    """The largest peak resident size (MiB) of this process's rollout and demo workers so far (0: none)."""
+    return round(_WORKER_PEAK_KIB / 1024, 1)
+
+
 def read_inputs(env: TaskEnv, camera: str | None, proprio: bool
                 ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
     """(frame, observation, proprioception) of ``env`` now; ``camera=None``: the observation instead of a frame."""

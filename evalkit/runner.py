@@ -168,15 +168,12 @@ def _run_new_cell(spec: CellSpec, path: Path) -> dict[str, Any]:
     return record
 
 
-def peak_rss_mib(who: str = "self") -> float:
-    """Peak resident set size (MiB), as the kernel counts it (``getrusage``): this process's
-    (``who="self"``), or the largest of its finished child processes' (``"children"``: rollout and
-    demo workers, once joined; 0 when none has ended)."""
+def peak_rss_mib() -> float:
+    """This process's peak resident set size (MiB), as the kernel counts it (``getrusage``)."""
     import resource
     import sys
 
-    which = resource.RUSAGE_SELF if who == "self" else resource.RUSAGE_CHILDREN
-    peak = resource.getrusage(which).ru_maxrss  # KiB on Linux, bytes on macOS
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux, bytes on macOS
     return round(peak / (2**20 if sys.platform == "darwin" else 2**10), 1)
 
 
@@ -184,7 +181,11 @@ def memory_figures(workers: int) -> dict[str, Any]:
     """The record's ``memory``: this process's peak, the largest worker's, and a bound on the cell's
     total: this process plus ``workers`` processes (the most the cell runs at once: its demo workers
     end before its rollout workers start) each at the largest worker's peak."""
-    main, child = peak_rss_mib(), peak_rss_mib("children")
+    from evalkit.rollout_worker import worker_peak_rss_mib
+
+    # each worker's own peak (VmHWM), read before it stops: RUSAGE_CHILDREN would also count any
+    # subprocess started from this process (git), whose peak starts at this process's size
+    main, child = peak_rss_mib(), worker_peak_rss_mib()
     return {"peak_rss_mib": main, "worker_peak_rss_mib": child,
             "total_peak_rss_mib_bound": round(main + workers * child, 1)}
 

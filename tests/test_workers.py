@@ -69,8 +69,8 @@ def test_worker_rollouts_equal_in_process_rollouts(suite_name, task, backbone_na
     assert ev2.times.sim > 0 and ev2.times.wait > 0
     from evalkit.runner import memory_figures
 
-    mem = memory_figures(2)  # the workers have been joined: the kernel counts their peak among the children
-    assert mem["worker_peak_rss_mib"] > 20
+    mem = memory_figures(2)  # each worker's peak, read before it was told to stop
+    assert 20 < mem["worker_peak_rss_mib"] < 16 * 1024
     assert mem["total_peak_rss_mib_bound"] == pytest.approx(mem["peak_rss_mib"] + 2 * mem["worker_peak_rss_mib"])
     if backbone_name != "state":
         assert sorted(ev2.video_frames) == sorted(ev0.video_frames) == [0]
