@@ -47,7 +47,7 @@ GROUPS = ("backbone", "suite", "policy", "protocol", "launcher")
 """Config groups: ``<group>=<name>`` picks a file (or a registered node), ``<group>.<key>=`` sets a key of it."""
 
 _OPEN = "<any key>"
-"""A node of the key tree whose keys are free (``hydra.*``, a suite's ``protocols`` sections)."""
+"""A node of the key tree whose keys are free (``hydra.*``)."""
 
 REQUIRED = {"run": ("backbone", "suite"), "demos": ("suite",), "probe": ("backbone", "suite")}
 """Keys a command cannot start without: a bare ``run`` must not start the paper protocol on every task."""
@@ -83,8 +83,13 @@ def _group_tree(group: str, name: str) -> dict[str, Any] | None:
     """The keys of ``<group>=<name>`` as a nested dict (None: no such option)."""
     if group == "backbone":
         return {"name": None, **{f: None for f in BACKBONE_FIELDS}}  # every backbone's node (_register_configs)
-    if group == "suite":
-        return {"name": None, "policy": None, "protocols": _OPEN}  # every suite's node (_register_configs)
+    if group == "suite":  # the node Hydra is given (_register_configs): a key it lacks, Hydra refuses
+        from evalkit.errors import UnknownNameError
+
+        try:
+            return suite_node(name)
+        except UnknownNameError:
+            return None
     rel = f"{group}/{name}.yaml"
     if not resources.files("evalkit.conf").joinpath(rel).is_file():
         return None
@@ -117,7 +122,7 @@ def check_keys(overrides: list[str]) -> None:
 
     ``+key=`` and ``++key=`` (Hydra's advice for a key that is not there) are refused the same
     way: a misspelt key must not be added and then silently ignored. Keys under ``hydra.``,
-    Hydra's group syntax (``hydra/launcher=..``) and a suite's ``protocols`` sections are free.
+    and Hydra's group syntax (``hydra/launcher=..``) are free; a suite's ``protocols`` keys are those its class sets.
 
     Raises:
         UnknownKeyError: ``unknown key 'protocl' (did you mean 'protocol'?)``.
@@ -189,6 +194,13 @@ def _check_group_key(key: str, group: str, rest: list[str], chosen: list[str]) -
     misses = [(n, _walk(t, rest)) for n, t in trees]
     if any(m is None for _, m in misses):
         return
+    if group == "suite" and rest[0] == "protocols" and len(rest) > 2 and misses[0][1][0] >= 2:
+        i, siblings = misses[0][1]
+        protocol = _group_tree("protocol", rest[1])
+        if not _closest(rest[i], siblings) and protocol is not None and _walk(protocol, rest[2:]) is None:
+            # a protocol value the suite does not set itself: the protocol's own key sets it
+            raise UnknownKeyError(key, detail=f"suite={misses[0][0]} sets no {'.'.join(rest[2:])} in its "
+                                  f"{rest[1]} protocol; protocol.{'.'.join(rest[2:])}=... sets the protocol's")
     if group != "backbone":  # a key of another option of the group: say which
         others = [n for n in choices(group) if n not in chosen and _walk(_group_tree(group, n), rest) is None]
         if others:

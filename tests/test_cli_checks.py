@@ -72,6 +72,19 @@ def test_valid_keys_pass_the_key_check():
         check_keys(["sed=3"])
 
 
+def test_a_suite_protocol_key_the_suite_does_not_set_is_one_line_naming_the_protocols_key():
+    """A suite's ``protocols`` node holds what its class sets (Hydra refuses anything else, in many lines)."""
+    from evalkit.arguments import check_keys
+
+    check_keys(["suite=franka_kitchen", "suite.protocols.paper.train.length=6"])  # Kitchen sets its own
+    with pytest.raises(UnknownKeyError) as err:
+        check_keys(["suite=metaworld", "suite.protocols.paper.train.length=6"])
+    assert str(err.value) == ("unknown key 'suite.protocols.paper.train.length'; suite=metaworld sets no "
+                              "train.length in its paper protocol; protocol.train.length=... sets the protocol's")
+    with pytest.raises(UnknownKeyError, match="did you mean 'suite.protocols.paper.demos'"):
+        check_keys(["suite=metaworld", "suite.protocols.paper.demoz=6"])
+
+
 # --- item 6: ranges, checked at start, in one place -------------------------------------------------
 
 @pytest.mark.parametrize("args, message", [
