@@ -33,7 +33,7 @@ def test_launcher_keys_are_split_off_and_default_to_runs_slurm_launcher():
     (["launcher.nodes=2"], "needs a launcher"),
     (["launcher=ray"], "slurm"),
     (["launcher=slurm", "launcher.nodez=2"], "nodes"),
-    (["launcher=slurm", "launcher.nodes=0"], "out of range"),
+    (["launcher=slurm", "launcher.nodes=0"], "launcher.nodes must be an integer >= 1, got 0"),
     (["launcher=submitit_local", "launcher.nodes=2"], "1 node"),
 ])
 def test_launcher_errors_are_one_line(args, words):

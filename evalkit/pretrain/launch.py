@@ -26,7 +26,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Optional
 
-from evalkit.errors import EvalkitError, MissingExtraError, UnknownNameError, UsageError
+from evalkit.errors import EvalkitError, MissingExtraError, UnknownNameError, UsageError, ValueRangeError
 
 LAUNCHERS = ("slurm", "submitit_local")
 
@@ -76,8 +76,9 @@ def launch_args(launch: list[str]) -> LaunchArgs:
     keys = {a.split("=", 1)[0] for a in given}
     merged = LaunchArgs(**{**known, **{k: getattr(opts, k) for k in keys}, "name": name})
     for key in ("nodes", "gpus", "cpus", "time_min"):
-        if getattr(merged, key) is None or int(getattr(merged, key)) < (0 if key == "gpus" else 1):
-            raise UsageError(f"launcher.{key}={getattr(merged, key)} is out of range")
+        low = 0 if key == "gpus" else 1
+        if getattr(merged, key) is None or int(getattr(merged, key)) < low:
+            raise ValueRangeError(f"launcher.{key}", getattr(merged, key), f"an integer >= {low}")
     if merged.name == "submitit_local" and merged.nodes != 1:
         raise UsageError(f"launcher.nodes={merged.nodes}: submitit_local runs on this machine (1 node)")
     return merged
