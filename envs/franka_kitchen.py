@@ -64,7 +64,8 @@ keyframe 0 (all articulated objects at 0, as in the original's), robot joints pe
 the kettle resting on the oven). Everything is drawn from ``np.random.default_rng(seed)``.
 
 State. :meth:`FrankaKitchenTaskEnv.get_state` stores ``mjSTATE_INTEGRATION``; the desk
-shift lives in the model (``body_pos``) and is restored by ``reset(seed)``.
+shift lives in the model (``body_pos``) and is restored by ``reset(seed)``. The kitchen envs of a
+process share one ``MjModel``; each writes its own desk row back whenever its ``model`` is read.
 """
 
 from __future__ import annotations

@@ -128,7 +128,7 @@ def _robot_bounds() -> tuple[np.ndarray, np.ndarray]:
 
 @functools.lru_cache(maxsize=1)
 def _compiled_model() -> Any:
-    """The kitchen model with :data:`ADDED_CAMERAS`, compiled once per process (copied per env)."""
+    """The kitchen model with :data:`ADDED_CAMERAS`, compiled once per process, never edited."""
     import mujoco
 
     spec = mujoco.MjSpec.from_file(str(model_xml_path()))
@@ -143,8 +143,19 @@ def _compiled_model() -> Any:
 
 
 def build_model() -> Any:
-    """A fresh ``MjModel`` of the kitchen with R3M's cameras (each env owns one: the reset edits it)."""
+    """A fresh ``MjModel`` of the kitchen with R3M's cameras (a copy the caller may edit)."""
     return copy.deepcopy(_compiled_model())
+
+
+@functools.lru_cache(maxsize=1)
+def _shared_model() -> Any:
+    """The one ``MjModel`` the kitchen envs of this process share (61 MB, half of it textures).
+
+    An env's only edit of its model is the desk shift (one ``body_pos`` row), so every env keeps
+    its own row and writes it back whenever it reads :attr:`FrankaKitchenTaskEnv.model`: a copy per
+    env made a 50-episode evaluation hold 3 GB of identical models.
+    """
+    return build_model()
 
 
 def _quat_angle(q0: np.ndarray, q1: np.ndarray) -> float:
@@ -167,7 +178,11 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
         import mujoco
 
         self._mujoco = mujoco
-        model = build_model()
+        pristine = _compiled_model()
+        self._desk_id = pristine.body("desk").id
+        self._desk_pos0 = pristine.body_pos[self._desk_id].copy()
+        self._desk_pos = self._desk_pos0.copy()
+        model = _shared_model()
         self._setup_mujoco(suite, task, render, model, mujoco.MjData(model))
         m = self.model
         if m.nkey < 1:
@@ -178,8 +193,6 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
             raise EvalkitError(f"unexpected robot joint layout in the kitchen model: {self._robot_qadr}")
         self._robot_range = np.array([m.jnt_range[m.joint(j).id] for j in ROBOT_JOINTS])
         self._pos_bound, self._vel_bound = _robot_bounds()
-        self._desk_id = m.body("desk").id
-        self._desk_pos0 = m.body_pos[self._desk_id].copy()
         self._dt = FRAME_SKIP * float(m.opt.timestep)
 
         # Goal vector: task joint -> goal; every other articulated joint -> its start value.
@@ -199,6 +212,22 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
 
         self._seed: int | None = None
         self.desk_shift = np.zeros(3)
+
+    @property  # type: ignore[override]
+    def model(self) -> Any:
+        """The process's shared kitchen ``MjModel``, with this env's desk shift written in.
+
+        Every physics call and frame of this env goes through this property, so each sees its
+        own desk; a caller keeping the returned model across another kitchen env's step reads it
+        again first (``env.model``).
+        """
+        m = self._model
+        m.body_pos[self._desk_id] = self._desk_pos
+        return m
+
+    @model.setter
+    def model(self, value: Any) -> None:
+        self._model = value
 
     # --- episode -------------------------------------------------------------------------
     @property
@@ -225,7 +254,8 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
         qpos = self._start_qpos(rng)
         for attempt in range(1000):
             shift = rng.uniform(-DESK_SHIFT, DESK_SHIFT, size=3)
-            m.body_pos[self._desk_id] = self._desk_pos0 + shift
+            self._desk_pos = self._desk_pos0 + shift
+            m.body_pos[self._desk_id] = self._desk_pos
             mj.mj_resetData(m, d)
             d.qpos[:] = qpos
             d.qvel[:] = 0.0
@@ -281,4 +311,9 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
         """
         return np.concatenate([self.data.qpos, self.data.qvel, self.desk_shift]).astype(np.float64)
 
-    # state (get_state, set_state), render and close: MujocoTaskEnv's
+    def render(self, camera: str) -> np.ndarray:
+        """The current frame from ``camera`` (MujocoTaskEnv's, with this env's desk in the shared model)."""
+        self.model  # noqa: B018 -- writes this env's desk shift into the shared model
+        return super().render(camera)
+
+    # state (get_state, set_state) and close: MujocoTaskEnv's

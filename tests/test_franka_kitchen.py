@@ -258,6 +258,35 @@ def test_rerender_and_resume_from_state(make_env) -> None:
 
 @needs_kitchen
 @pytest.mark.sim
+def test_envs_sharing_the_model_keep_their_own_desk(make_env) -> None:
+    """Two envs of one process share the kitchen MjModel; stepped and rendered in turns, each
+    gives the same states, observations and frames as an env run alone."""
+    def episode(env, seed: int, t: int, actions: np.ndarray) -> tuple:
+        if t == 0:
+            env.reset(seed)
+        else:
+            env.step(actions[t - 1])
+        return env.get_state(), env.observation(), env.render("left_cap2")
+
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(6, 9))
+    a, b = make_env("light_on"), make_env("light_on")
+    assert a.model is b.model, "kitchen envs of a process share one model"
+    together = {3: [], 4: []}
+    for t in range(7):
+        for env, seed in ((a, 3), (b, 4)):
+            together[seed].append(episode(env, seed, t, actions))
+    assert not np.array_equal(together[3][0][1][-3:], together[4][0][1][-3:]), "the two desks coincide"
+    for seed in (3, 4):
+        alone = make_env("light_on")
+        for t, (state, obs, frame) in enumerate(together[seed]):
+            s, o, f = episode(alone, seed, t, actions)
+            np.testing.assert_array_equal(s, state, err_msg=f"seed {seed} step {t}")
+            np.testing.assert_array_equal(o, obs, err_msg=f"seed {seed} step {t}")
+            np.testing.assert_array_equal(f, frame, err_msg=f"seed {seed} step {t}")
+
+
+@needs_kitchen
+@pytest.mark.sim
 def test_proprio_and_errors(make_env) -> None:
     env = make_env("light_on", render=False)
     with pytest.raises(EvalkitError):
