@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Sequence
 import numpy as np
 
 from evalkit.envs.base import StepResult
-from evalkit.envs.mujoco_state import MujocoTaskEnv, forward_keeping_warmstart, prepare_env, state_size
+from evalkit.envs.mujoco_state import MujocoTaskEnv, forward_keeping_warmstart, state_size
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
 
@@ -128,12 +128,7 @@ class AdroitTaskEnv(MujocoTaskEnv):
     """Entries of :meth:`model_params` (the per-episode values kept in the model)."""
 
     def __init__(self, suite: "AdroitSuite", task: str, render: RenderSettings | None = None):
-        prepare_env(suite, task, render)
-        import mujoco
-
-        self._mujoco = mujoco
-        model = build_model(task)
-        self._setup_mujoco(suite, task, render, model, mujoco.MjData(model))
+        self._mujoco = self._setup_mujoco(suite, task, render, lambda: build_model(task))
         self.facts = TASKS[task]
         m = self.model
         if m.nu != self.facts.action_dim:

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from evalkit.envs.base import StepResult
-from evalkit.envs.mujoco_state import MujocoTaskEnv, forward_keeping_warmstart, prepare_env
+from evalkit.envs.mujoco_state import MujocoTaskEnv, forward_keeping_warmstart
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
 
@@ -174,16 +174,7 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
     """
 
     def __init__(self, suite: "FrankaKitchenSuite", task: str, render: RenderSettings | None = None):
-        prepare_env(suite, task, render)
-        import mujoco
-
-        self._mujoco = mujoco
-        pristine = _compiled_model()
-        self._desk_id = pristine.body("desk").id
-        self._desk_pos0 = pristine.body_pos[self._desk_id].copy()
-        self._desk_pos = self._desk_pos0.copy()
-        model = _shared_model()
-        self._setup_mujoco(suite, task, render, model, mujoco.MjData(model))
+        self._mujoco = self._setup_mujoco(suite, task, render, self._model_with_desk)
         m = self.model
         if m.nkey < 1:
             raise EvalkitError("the kitchen model has no keyframe to start from")
@@ -212,6 +203,14 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
 
         self._seed: int | None = None
         self.desk_shift = np.zeros(3)
+
+    def _model_with_desk(self) -> Any:
+        """The process's shared model; this env's desk starts where the pristine model has it."""
+        pristine = _compiled_model()
+        self._desk_id = pristine.body("desk").id
+        self._desk_pos0 = pristine.body_pos[self._desk_id].copy()
+        self._desk_pos = self._desk_pos0.copy()
+        return _shared_model()
 
     @property  # type: ignore[override]
     def model(self) -> Any:

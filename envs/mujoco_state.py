@@ -9,7 +9,7 @@ restored state is identical to the live run.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -121,14 +121,22 @@ class MujocoTaskEnv(TaskEnv):
     data: Any
     """The ``mujoco.MjData`` of the running episode (read-only for experts)."""
 
-    def _setup_mujoco(self, suite: Any, task: str, render: RenderSettings | None, model: Any, data: Any) -> None:
-        """Keep the suite, task, spec, model and data; make the renderer (its GL context on first use)."""
+    def _setup_mujoco(self, suite: Any, task: str, render: RenderSettings | None,
+                      build_model: Callable[[], Any]) -> Any:
+        """Check the task and bind the GL backend (:func:`prepare_env`), then keep the suite, task,
+        spec, the model ``build_model()`` gives, a fresh ``MjData`` of it and the renderer (its GL
+        context on first use). Returns the ``mujoco`` module."""
+        prepare_env(suite, task, render)
+        import mujoco
+
+        model = build_model()
         self._suite = suite
         self.task = task
         self.spec = suite.task_spec(task)
         self.model = model
-        self.data = data
+        self.data = mujoco.MjData(model)
         self._frames = LazyRenderer(model, render, f"{suite.name} {task}")
+        return mujoco
 
     def get_state(self) -> np.ndarray:
         """MuJoCo's ``mjSTATE_INTEGRATION`` state (time, qpos, qvel, act, ctrl, warm start, ...)."""

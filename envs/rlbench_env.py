@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from evalkit.envs.base import StepResult
-from evalkit.envs.mujoco_state import MujocoTaskEnv, forward_keeping_warmstart, prepare_env, write_state
+from evalkit.envs.mujoco_state import MujocoTaskEnv, forward_keeping_warmstart, write_state
 from evalkit.envs.rlbench_control import PlanningError, Pose, PosePlanner, mat_to_quat_wxyz, quat_wxyz_to_mat
 from evalkit.envs.rlbench_scene import (ACTION_ORIGIN, ARM_JOINTS, BUTTON_PRESSED, FINGER_JOINTS, LAYOUTS,
                                         SPAWN_CENTRE, SPAWN_HALF, TABLE_Z, WORKSPACE_HIGH, WORKSPACE_LOW,
@@ -78,12 +78,7 @@ class RLBenchTaskEnv(MujocoTaskEnv):
     """
 
     def __init__(self, suite: "RLBenchSuite", task: str, render: RenderSettings | None = None):
-        prepare_env(suite, task, render)
-        import mujoco
-
-        self._mj = mujoco
-        model = build_model(task)
-        self._setup_mujoco(suite, task, render, model, mujoco.MjData(model))
+        self._mj = self._setup_mujoco(suite, task, render, lambda: build_model(task))
         m = self.model
         self.layout = LAYOUTS[task]
         self._arm_qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in ARM_JOINTS])

@@ -23,7 +23,7 @@ from typing import Any, Iterable, Iterator
 from evalkit.envs.base import Suite
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
-from evalkit.rollout_worker import die_with_parent, note_worker_peak, send_failure
+from evalkit.rollout_worker import die_with_parent, send_failure, stop_workers
 
 log = logging.getLogger(__name__)
 
@@ -165,19 +165,7 @@ class DemoWorkers:
 
     def close(self) -> None:
         """Stop the workers; one still busy with a job nobody waits for is killed."""
-        for proc, conn in self._workers:
-            note_worker_peak(proc.pid)  # the record's memory figures
-            try:
-                if proc.is_alive():
-                    conn.send(("close", None))
-            except (BrokenPipeError, OSError):
-                pass
-        for proc, conn in self._workers:
-            proc.join(2)
-            if proc.is_alive():
-                proc.kill()
-                proc.join(5)
-            conn.close()
+        stop_workers(self._workers, wait_s=2)
         self._workers.clear()
 
     def __enter__(self) -> "DemoWorkers":

@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import time
 import traceback
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -33,6 +33,26 @@ def note_worker_peak(pid: int) -> None:
                     return
     except (OSError, ValueError):
         return
+
+
+def stop_workers(workers: Iterable[tuple[Any, Any]], wait_s: float) -> None:
+    """Stop pool workers, each a ``(process, connection)``: note its memory peak, ask it to close,
+    wait up to ``wait_s`` seconds, kill one still running (busy with a job nobody waits for), and
+    close the connections."""
+    workers = list(workers)
+    for proc, conn in workers:
+        note_worker_peak(proc.pid)  # the record's memory figures
+        try:
+            if proc.is_alive():
+                conn.send(("close", None))
+        except (BrokenPipeError, OSError):
+            pass
+    for proc, conn in workers:
+        proc.join(wait_s)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(5)
+        conn.close()
 
 
 def worker_peak_rss_mib() -> float:

@@ -33,7 +33,7 @@ import numpy as np
 from evalkit.envs.base import StepResult, Suite, TaskEnv
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
-from evalkit.rollout_worker import note_worker_peak, read_inputs, worker_main
+from evalkit.rollout_worker import read_inputs, stop_workers, worker_main
 
 log = logging.getLogger(__name__)
 
@@ -287,19 +287,7 @@ class WorkerEnvs:
 
     def close(self) -> None:
         """Stop the workers and free the shared memory."""
-        for proc, conn, _ in self._workers:
-            note_worker_peak(proc.pid)  # the record's memory figures
-            try:
-                if proc.is_alive():
-                    conn.send(("close", None))
-            except (BrokenPipeError, OSError):
-                pass
-        for proc, conn, _ in self._workers:
-            proc.join(10)
-            if proc.is_alive():
-                proc.kill()
-                proc.join(5)
-            conn.close()
+        stop_workers(((proc, conn) for proc, conn, _ in self._workers), wait_s=10)
         self._workers.clear()
         if self._shm is not None:
             self._frames = None
