@@ -204,16 +204,18 @@ class TriFingerSuite(Suite):
 
 
     def benchmark_tag(self) -> str:
-        """E.g. ``trifinger-cortexbench-trifingersim2.0.0-pybullet3.2.7-edu-tiny-evalkitexpert``.
+        """E.g. ``trifinger-cortexbench-trifingersim2.0.0-pybullet3.2.7-edu-tiny-evalkitexpert-reset2``.
 
         Names what differs from CortexBench: upstream trifinger_simulation (not the ClaireLC
         fork), the EDU finger model (the fork's ``trifinger_meta`` differs in colours only),
         pybullet's TinyRenderer, and demonstrations (hence start/goal distributions) from
-        evalkit's scripted expert.
+        evalkit's scripted expert. ``reset2``: a reset drops the contact points pybullet's
+        ``restoreState`` keeps, so an episode depends on its seed only (before, a reused env's
+        start could warm-start from the previous episode's last contact).
         """
         v = self.versions()
         return (f"trifinger-cortexbench-trifingersim{v['trifinger-simulation']}-pybullet{v['pybullet']}"
-                f"-edu-tiny-evalkitexpert")
+                f"-edu-tiny-evalkitexpert-reset2")
 
     def render_tag(self, render: RenderSettings) -> str:
         """``<w>x<h>-tinyrenderer``: MuJoCo's scene settings (shadows, reflections, samples) do not apply."""

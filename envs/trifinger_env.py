@@ -33,6 +33,8 @@ CUBE_HALF_WIDTH = 0.065 / 2
 """Half the cube's width (m), ``trifinger_simulation.tasks.move_cube._CUBE_WIDTH / 2``."""
 Q_INIT = np.array([-0.08, 1.15, -1.5] * 3)
 """Start joint positions (CortexBench's ``q_nominal``)."""
+CLEAR_HEIGHT = 50.0
+"""Where a reset puts the cube (m above the stage) for one collision pass, out of every contact."""
 START_RADIUS = 0.09
 """Cube start xy is uniform in a disc of this radius (m)."""
 GOAL_RADIUS = 0.12
@@ -186,6 +188,13 @@ class TriFingerTaskEnv(TaskEnv):
         pb = self._pb
         pb.restoreState(self._blank, physicsClientId=self._client)
         self._finger.reset_finger_positions_and_velocities(Q_INIT)
+        # restoreState keeps Bullet's contact manifolds, and a contact point still valid at the
+        # start (the cube resting where the last step left it) would warm-start the first solve
+        # with an impulse of another episode. With the cube out of reach for one collision pass
+        # every stale point is dropped, as in a fresh env: each start depends on the seed only.
+        pb.resetBasePositionAndOrientation(self._cube, [0.0, 0.0, CLEAR_HEIGHT], [0.0, 0.0, 0.0, 1.0],
+                                           physicsClientId=self._client)
+        pb.performCollisionDetection(physicsClientId=self._client)
         pb.resetBasePositionAndOrientation(self._cube, self.cube_start.tolist(), self.cube_start_quat.tolist(),
                                            physicsClientId=self._client)
         pb.resetBaseVelocity(self._cube, [0, 0, 0], [0, 0, 0], physicsClientId=self._client)

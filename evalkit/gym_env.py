@@ -94,7 +94,7 @@ class EvalkitEnv(gymnasium.Env):
             out["pixels"] = np.ascontiguousarray(self._env.render(self.camera), dtype=np.uint8)
         out["proprio"] = np.asarray(self._env.proprio(), dtype=np.float32).reshape(-1)
         if self._goal is not None:
-            out["goal"] = self._goal
+            out["goal"] = self._goal.copy()  # new data every call: callers keep what they get
         return out
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None

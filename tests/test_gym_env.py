@@ -11,14 +11,6 @@ import evalkit.gym_env as ge
 from evalkit.envs import get_suite_class, list_suites
 
 ALL = [(s, t) for s in list_suites() for t in get_suite_class(s).tasks]
-KNOWN = {("trifinger", "move_cube"): "move_cube's goal (the expert run inside reset) moves by ~3e-7 m once any policy "
-                                     "step has run since the env was made (pybullet state that restoreState does not "
-                                     "cover: the restored joints and cube are equal, and zeroing the motor torques or "
-                                     "re-running collision detection does not remove it), so check_env's same-seed "
-                                     "reward check fails"}
-"""Known departures from Gymnasium's determinism rules, each failing check_env today (strict xfail)."""
-
-
 def test_every_task_of_every_suite_has_an_id():
     ids = ge.register_envs()
     assert len(ids) == len(ALL) and len(set(ids)) == len(ids)
@@ -28,8 +20,7 @@ def test_every_task_of_every_suite_has_an_id():
 
 
 @pytest.mark.sim
-@pytest.mark.parametrize("suite,task", [pytest.param(s, t, marks=pytest.mark.xfail(reason=KNOWN[s, t], strict=True))
-                                        if (s, t) in KNOWN else (s, t) for s, t in ALL])
+@pytest.mark.parametrize("suite,task", ALL)
 def test_check_env_passes(suite, task, gl_backend):
     from evalkit.errors import MissingExtraError
 

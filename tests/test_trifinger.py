@@ -174,6 +174,15 @@ def test_reset_is_deterministic_and_depends_on_seed(make_env) -> None:
     b.reset(6)
     assert not np.array_equal(a.cube_start, b.cube_start)
     assert a.get_state().shape == (STATE_SIZE,)
+    # The same seed again after a short step: the cube still rests at the start, so contact
+    # points of that step would still be valid (pybullet's restoreState keeps them).
+    c, fresh = make_env("move_cube"), make_env("move_cube")
+    c.reset(7)
+    c.step(np.full(9, 0.5))
+    c.reset(7)
+    fresh.reset(7)
+    np.testing.assert_array_equal(c.goal, fresh.goal)
+    np.testing.assert_array_equal(c.get_state(), fresh.get_state())
 
 
 @needs_trifinger
