@@ -1,12 +1,13 @@
-"""The TaskEnv template every suite shares: reset guard, action-size check and clip, in one place."""
+"""The TaskEnv template every suite shares: reset guard, action-size check and clip, in one place;
+and every task's episodes depend on their seed only."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from evalkit.envs import get_suite_class
-from evalkit.errors import EvalkitError
+from evalkit.envs import get_suite_class, list_suites
+from evalkit.errors import EvalkitError, MissingExtraError
 
 CELLS = [("metaworld", "button-press-topdown"), ("franka_kitchen", "light_on"), ("adroit", "pen"),
          ("dmc", "walker_stand"), ("trifinger", "reach_cube")]
@@ -32,3 +33,43 @@ def test_step_is_guarded_checked_and_clipped_by_the_template(suite_name, task, s
     env.reset(3)
     env.step(np.full(spec.action_dim, spec.action_high))  # what the template clips it to
     assert np.array_equal(after_big, env.get_state())
+
+
+def _episode(env, seed: int, actions: np.ndarray) -> list[np.ndarray]:
+    env.reset(seed)
+    out = [env.get_state(), np.asarray(env.observation())]
+    for a in actions:
+        env.step(a)
+        out += [env.get_state(), np.asarray(env.observation())]
+    return out
+
+
+ALL_TASKS = [(s, t) for s in list_suites() for t in get_suite_class(s).tasks]
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("suite_name,task", ALL_TASKS)
+def test_an_episode_depends_on_its_seed_only(suite_name, task, suite_env):
+    """Whatever an env ran before (another seed, a short step from this very start, the same
+    seed), ``reset(seed)`` and the same actions give exactly a fresh env's states and
+    observations: what lets rollout workers reuse their envs across episodes."""
+    suite = get_suite_class(suite_name)()
+    try:
+        suite.check_available()
+    except MissingExtraError:
+        pytest.skip(f"{suite_name} is not installed")
+    spec = suite.task_spec(task)
+    rng = np.random.default_rng(1)
+    acts, other = rng.uniform(spec.action_low, spec.action_high, size=(2, 8, spec.action_dim))
+    expected = _episode(suite_env(suite, task), 5, acts)
+    env = suite_env(suite, task)
+    for before in ("another seed", "a short step from the start", "the same seed"):
+        if before == "another seed":
+            _episode(env, 9, other)
+        elif before == "a short step from the start":
+            env.reset(5)
+            env.step(0.1 * acts[0])
+        else:
+            _episode(env, 5, other)
+        for i, (got, want) in enumerate(zip(_episode(env, 5, acts), expected)):
+            np.testing.assert_array_equal(got, want, err_msg=f"after {before}: step {i // 2}")
