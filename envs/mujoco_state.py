@@ -111,7 +111,9 @@ class MujocoTaskEnv(TaskEnv):
     It declares what experts and tools may read of it, :attr:`model` and :attr:`data`, and
     gives every such suite the same exact state (``mjSTATE_INTEGRATION``: :func:`read_state`,
     :func:`write_state`), the same lazily made renderer and the same camera check. A subclass
-    calls :meth:`_setup_mujoco` in its constructor and implements ``_reset`` and ``_step``;
+    starts its constructor with ``self._setup_mujoco(suite, task, render, build_model)``
+    (``build_model()`` returns the ``MjModel``; it is called once the GL backend is bound, so
+    MuJoCo is imported only then) and implements ``_reset`` and ``_step``;
     it extends :meth:`get_state`/:meth:`set_state` where its episodes keep more than MuJoCo's
     state (Adroit's per-episode model values).
     """

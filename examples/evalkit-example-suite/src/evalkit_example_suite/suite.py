@@ -24,7 +24,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from evalkit.envs import Expert, StepResult, Suite, TaskSpec, register_suite
-from evalkit.envs.mujoco_state import MujocoTaskEnv, prepare_env
+from evalkit.envs.mujoco_state import MujocoTaskEnv
 from evalkit.render import RenderSettings
 
 HORIZON = 40
@@ -63,17 +63,20 @@ MODEL_XML = """
 """
 
 
+def build_model() -> Any:
+    """The point-mass model (MuJoCo is imported only once the GL backend is bound)."""
+    import mujoco
+
+    return mujoco.MjModel.from_xml_string(MODEL_XML)
+
+
 class PointReachEnv(MujocoTaskEnv):
     """One ``point_reach`` task; the start and the target depend only on the reset seed."""
 
     def __init__(self, suite: "PointReachSuite", task: str, render: RenderSettings | None = None):
-        prepare_env(suite, task, render)  # checks the task, binds GL before MuJoCo is imported
-        import mujoco
-
-        self._mujoco = mujoco
-        model = mujoco.MjModel.from_xml_string(MODEL_XML)
-        self._setup_mujoco(suite, task, render, model, mujoco.MjData(model))
-        self._target_site = model.site("target").id
+        # Checks the task, binds GL before MuJoCo is imported, then builds the model and its data.
+        self._mujoco = self._setup_mujoco(suite, task, render, build_model)
+        self._target_site = self.model.site("target").id
         self._half_width = TARGETS[task]
 
     @property
