@@ -223,14 +223,16 @@ class Cell:
         return m
 
 
-def per_seed(samples: list[Sample], which: str, cameras: str) -> tuple[dict[int, float], str]:
+def per_seed(samples: list[Sample], summary: str, cameras: str) -> tuple[dict[int, float], str]:
     """Per-seed values of one (suite, task, backbone) over cameras; and the camera note.
+
+    ``summary`` is the record's summary a value comes from: ``"highest"`` or ``"final"``.
 
     ``pool`` returns keys ``(camera, seed)`` flattened into distinct ints.
     """
     by_cam: dict[str, dict[int, float]] = defaultdict(dict)
     for s in samples:
-        by_cam[s.camera][s.seed] = getattr(s, which)
+        by_cam[s.camera][s.seed] = getattr(s, summary)
     cams = sorted(by_cam)
     if len(cams) == 1 or cameras == "separate":
         return dict(by_cam[cams[0]]), ""
@@ -248,9 +250,9 @@ def per_seed(samples: list[Sample], which: str, cameras: str) -> tuple[dict[int,
         f"mean of {'+'.join(cams)}"
 
 
-def cell_stats(samples: list[Sample], which: str, cameras: str, confidence: float) -> Cell:
-    """The table cell of one (suite, task, backbone)."""
-    vals, note = per_seed(samples, which, cameras)
+def cell_stats(samples: list[Sample], summary: str, cameras: str, confidence: float) -> Cell:
+    """The table cell of one (suite, task, backbone) from the records' ``summary`` (highest or final)."""
+    vals, note = per_seed(samples, summary, cameras)
     req = max((s.required or 0) for s in samples) or None
     if cameras == "pool" and req and note.startswith("pooled"):
         req *= len({s.camera for s in samples})
@@ -267,7 +269,7 @@ def suite_tasks(suite: str) -> list[str] | None:
         return None
 
 
-def mean_over_tasks(samples: list[Sample], which: str, cameras: str, confidence: float,
+def mean_over_tasks(samples: list[Sample], summary: str, cameras: str, confidence: float,
                     tasks: list[str] | None = None) -> Cell | None:
     """Per seed, the mean over tasks (each combined over cameras); CI over seeds with every task."""
     by_task: dict[str, list[Sample]] = defaultdict(list)
@@ -275,7 +277,7 @@ def mean_over_tasks(samples: list[Sample], which: str, cameras: str, confidence:
         by_task[s.task].append(s)
     if not by_task:
         return None
-    per_task = {t: per_seed(ss, which, cameras)[0] for t, ss in by_task.items()}
+    per_task = {t: per_seed(ss, summary, cameras)[0] for t, ss in by_task.items()}
     common = set.intersection(*(set(v) for v in per_task.values()))
     if not common:
         return None

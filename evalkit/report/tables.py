@@ -106,8 +106,8 @@ def per_task_tables(samples: list[Sample], opts: ReportOptions) -> list[Table]:
         backbones = sorted({s.backbone for s in ss})
         rows_keys = sorted({(s.suite, s.task, s.camera if opts.cameras == "separate" else "") for s in ss})
         metric = ss[0].metric
-        for which in ("highest", "final"):
-            name = f"tasks_{group[0]}_g{gi}_{which}"
+        for summary in ("highest", "final"):
+            name = f"tasks_{group[0]}_g{gi}_{summary}"
             header = ["suite", "task"] + backbones
             rows, long, bars = [], [], []
             for suite, task, cam in rows_keys:
@@ -116,14 +116,14 @@ def per_task_tables(samples: list[Sample], opts: ReportOptions) -> list[Table]:
                 for b in backbones:
                     cs = [s for s in ss if (s.suite, s.task) == (suite, task) and s.backbone == b
                           and (not cam or s.camera == cam)]
-                    cell = cell_stats(cs, which, opts.cameras, opts.confidence) if cs else None
+                    cell = cell_stats(cs, summary, opts.cameras, opts.confidence) if cs else None
                     row.append(fmt(cell))
                     if cell:
                         long.append(_long(name, f"{suite}/{label}", b, "ours", cell))
                         bars.append({"row": label, "series": f"{b} (ours)", "mean": cell.ci.mean,
                                      "err": cell.ci.half_width, "kind": "ours"})
                 rows.append(row)
-            title = (f"{which.capitalize()} {metric} per task ({'the best evaluation' if which == 'highest' else 'last evaluation'}), "
+            title = (f"{summary.capitalize()} {metric} per task ({'the best evaluation' if summary == 'highest' else 'last evaluation'}), "
                      f"protocol {group[0]}")
             if any(s.inputs == "state" for s in ss):
                 title += ": state oracle (the simulator's observation, no vision: a check of BC, not a backbone)"
