@@ -23,6 +23,7 @@ the frames, and without shadows the shadow map is not allocated: neither changes
 from __future__ import annotations
 
 import hashlib
+import weakref
 from typing import Any
 
 import numpy as np
@@ -33,10 +34,27 @@ arrays under these prefixes are byte-identical render through one context."""
 QUALITY_FIELDS = ("shadowsize", "offsamples", "numslices", "numstacks", "numquads")
 
 _CONTEXTS: dict[tuple[Any, ...], SharedContext] = {}
+_ARRAY_DIGESTS: "weakref.WeakKeyDictionary[Any, bytes]" = weakref.WeakKeyDictionary()
+"""Each model object's digest of its asset arrays, computed once: the environments of a process
+that share one model (Franka Kitchen's) do not hash its 46 MB of assets again each (0.09 s)."""
 
 
 def asset_key(model: Any) -> str:
-    """A digest of what a render context takes from ``model`` (see :data:`ASSET_PREFIXES`)."""
+    """A digest of what a render context takes from ``model``: the arrays of
+    :data:`ASSET_PREFIXES` (hashed once per model object: evalkit's suites move bodies per
+    episode but never edit assets) and the quality fields as they are now (render settings set
+    some, e.g. ``offsamples``)."""
+    h = hashlib.blake2b(_array_digest(model), digest_size=16)
+    for name in QUALITY_FIELDS:
+        h.update(f"{name}={getattr(model.vis.quality, name)}".encode())
+    return h.hexdigest()
+
+
+def _array_digest(model: Any) -> bytes:
+    try:
+        return _ARRAY_DIGESTS[model]
+    except (KeyError, TypeError):
+        pass
     h = hashlib.blake2b(digest_size=16)
     for name in sorted(n for n in dir(model) if n.startswith(ASSET_PREFIXES)):
         value = getattr(model, name, None)
@@ -44,9 +62,12 @@ def asset_key(model: Any) -> str:
             h.update(name.encode())
             h.update(str(value.shape).encode())
             h.update(np.ascontiguousarray(value).tobytes())
-    for name in QUALITY_FIELDS:
-        h.update(f"{name}={getattr(model.vis.quality, name)}".encode())
-    return h.hexdigest()
+    digest = h.digest()
+    try:
+        _ARRAY_DIGESTS[model] = digest
+    except TypeError:  # an object that takes no weak reference: hashed every time
+        pass
+    return digest
 
 
 class SharedContext:
