@@ -23,6 +23,21 @@ if os.environ.get("PYTEST_XDIST_WORKER_COUNT") and "OMP_NUM_THREADS" not in os.e
 import pytest  # noqa: E402
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _subprocess_tmpdir(tmp_path_factory):
+    """The processes the tests start keep their temporary files under the session's base temp,
+    not the machine's ``/tmp``: some are killed on purpose (the SIGKILL tests), and a killed
+    process leaves behind what its libraries made at import (wandb, which timm imports, makes two
+    temporary directories)."""
+    old = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = str(tmp_path_factory.mktemp("subprocess-tmp"))
+    yield
+    if old is None:
+        os.environ.pop("TMPDIR", None)
+    else:
+        os.environ["TMPDIR"] = old
+
+
 @pytest.fixture(scope="session")
 def gl_backend() -> str:
     """The working GL backend (``MUJOCO_GL``); skips the test if it cannot render."""
