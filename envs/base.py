@@ -23,7 +23,7 @@ from typing import Any, ClassVar, Protocol, Sequence
 import numpy as np
 
 from evalkit.errors import EvalkitError, MissingExtraError, UnknownNameError
-from evalkit.render import RenderSettings
+from evalkit.render import RenderSettings, preload_llvm_users
 
 
 @dataclass(frozen=True)
@@ -249,7 +249,13 @@ class Suite(abc.ABC):
 
     # --- simulator -----------------------------------------------------------------------
     def check_available(self) -> None:
-        """Import the simulator; raise :class:`~evalkit.errors.MissingExtraError` if absent."""
+        """Import the simulator; raise :class:`~evalkit.errors.MissingExtraError` if absent.
+
+        triton is imported first (:func:`~evalkit.render.preload_llvm_users`): a simulator may load
+        Mesa's LLVM at import (dm_control does, with ``MUJOCO_GL=egl``), and triton imported after
+        that crashes the process.
+        """
+        preload_llvm_users()
         try:
             for module in self.requires:
                 importlib.import_module(module)

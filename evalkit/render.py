@@ -72,7 +72,8 @@ def preload_llvm_users() -> None:
     Mesa's software rasteriser (llvmpipe) and triton each bring their own LLVM; when Mesa is
     loaded first, importing triton afterwards (PyTorch does it lazily, e.g. on the first
     optimiser step) crashes the process with a segmentation fault. Loaded in this order,
-    both work. Called before every GL context evalkit creates.
+    both work. Called before every GL context evalkit creates, and before a suite imports its
+    simulator (``Suite.check_available``: dm_control loads Mesa at import).
     """
     global _preloaded
     if _preloaded:
