@@ -174,7 +174,11 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
     """
 
     def __init__(self, suite: "FrankaKitchenSuite", task: str, render: RenderSettings | None = None):
-        self._mujoco = self._setup_mujoco(suite, task, render, self._model_with_desk)
+        self._mujoco = self._setup_mujoco(suite, task, render, _shared_model)
+        pristine = _compiled_model()  # the desk where the model has it, whatever another env wrote
+        self._desk_id = pristine.body("desk").id
+        self._desk_pos0 = pristine.body_pos[self._desk_id].copy()
+        self._desk_pos = self._desk_pos0.copy()
         m = self.model
         if m.nkey < 1:
             raise EvalkitError("the kitchen model has no keyframe to start from")
@@ -204,14 +208,6 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
         self._seed: int | None = None
         self.desk_shift = np.zeros(3)
 
-    def _model_with_desk(self) -> Any:
-        """The process's shared model; this env's desk starts where the pristine model has it."""
-        pristine = _compiled_model()
-        self._desk_id = pristine.body("desk").id
-        self._desk_pos0 = pristine.body_pos[self._desk_id].copy()
-        self._desk_pos = self._desk_pos0.copy()
-        return _shared_model()
-
     @property  # type: ignore[override]
     def model(self) -> Any:
         """The process's shared kitchen ``MjModel``, with this env's desk shift written in.
@@ -220,6 +216,10 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
         own desk; a caller keeping the returned model across another kitchen env's step reads it
         again first (``env.model``).
         """
+        return self._with_my_desk()
+
+    def _with_my_desk(self) -> Any:
+        """Write this env's desk position into the shared model; the model."""
         m = self._model
         m.body_pos[self._desk_id] = self._desk_pos
         return m
@@ -254,7 +254,7 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
         for attempt in range(1000):
             shift = rng.uniform(-DESK_SHIFT, DESK_SHIFT, size=3)
             self._desk_pos = self._desk_pos0 + shift
-            m.body_pos[self._desk_id] = self._desk_pos
+            self._with_my_desk()
             mj.mj_resetData(m, d)
             d.qpos[:] = qpos
             d.qvel[:] = 0.0
@@ -312,7 +312,7 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
 
     def render(self, camera: str) -> np.ndarray:
         """The current frame from ``camera`` (MujocoTaskEnv's, with this env's desk in the shared model)."""
-        self.model  # noqa: B018 -- writes this env's desk shift into the shared model
+        self._with_my_desk()
         return super().render(camera)
 
     # state (get_state, set_state) and close: MujocoTaskEnv's
