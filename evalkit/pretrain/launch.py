@@ -50,6 +50,11 @@ class LaunchArgs:
     tasks: Optional[int] = None  # tasks (ranks) per node; default: gpus, or 1 on a CPU-only job
     wait: Optional[bool] = None  # wait for the job's end (default: yes for submitit_local, no for slurm)
 
+    @property
+    def tasks_per_node(self) -> int:
+        """Ranks per node: ``tasks``, else one per GPU, else 1 (a CPU-only job)."""
+        return int(self.tasks or self.gpus or 1)
+
 
 def split_launcher(args: list[str]) -> tuple[list[str], list[str] | None]:
     """The pretrain arguments without ``launcher=`` and ``launcher.*``, and those (None: no launcher)."""
@@ -134,10 +139,10 @@ def executor(opts: LaunchArgs, folder: Path) -> Any:
         import submitit
     except ImportError as exc:
         raise MissingExtraError("submitit", "launchers", "pretrain launcher=" + opts.name) from exc
-    tasks = opts.tasks or (opts.gpus if opts.gpus else 1)
+    tasks = opts.tasks_per_node
     if opts.name == "submitit_local":
         ex = submitit.LocalExecutor(folder=str(folder))
-        ex.update_parameters(timeout_min=int(opts.time_min), tasks_per_node=int(tasks),
+        ex.update_parameters(timeout_min=int(opts.time_min), tasks_per_node=tasks,
                              gpus_per_node=int(opts.gpus), cpus_per_task=int(opts.cpus))
         return ex
     try:
@@ -151,8 +156,8 @@ def executor(opts: LaunchArgs, folder: Path) -> Any:
 
 def slurm_parameters(opts: LaunchArgs) -> dict[str, Any]:
     """submitit's ``SlurmExecutor`` parameters of ``opts``: ``nodes`` x ``tasks`` ranks, a GPU each."""
-    tasks = opts.tasks or (opts.gpus if opts.gpus else 1)
-    params = {"nodes": int(opts.nodes), "ntasks_per_node": int(tasks), "cpus_per_task": int(opts.cpus),
+    tasks = opts.tasks_per_node
+    params = {"nodes": int(opts.nodes), "ntasks_per_node": tasks, "cpus_per_task": int(opts.cpus),
               "time": int(opts.time_min), "partition": opts.partition, "account": opts.account, "qos": opts.qos,
               "constraint": opts.constraint, "mem": f"{opts.mem_gb}GB" if opts.mem_gb else None,
               "setup": list(opts.setup or []), "job_name": "evalkit-pretrain"}
@@ -168,7 +173,7 @@ def submit(rest: list[str], launch: list[str]) -> int:
     opts = launch_args(launch)
     args = _absolute(rest)
     cfg = build_config(args)  # every pretrain key is checked before anything is submitted
-    tasks = opts.tasks or (opts.gpus if opts.gpus else 1)
+    tasks = opts.tasks_per_node
     if cfg.batch_size % (tasks * opts.nodes):
         raise UsageError(f"pretrain.batch_size={cfg.batch_size} is not divisible by the job's "
                          f"{tasks * opts.nodes} ranks ({opts.nodes} node(s) x {tasks} task(s))")
