@@ -24,6 +24,7 @@ import torch.nn.functional as F
 import evalkit
 from evalkit.backbones.base import IMAGENET_MEAN, IMAGENET_STD
 from evalkit.backbones.registry import backbone_entry
+from evalkit.backbones.zoo import build_for_weights
 from evalkit.errors import CheckpointError, EvalkitError
 
 # Ordered by architecture, so the tensors (and files) of one architecture are made once
@@ -455,11 +456,10 @@ def test_tobo_register_files_map_onto_a_register_vit_of_every_size(name):
         ckpt = {"model": {**plain, "reg_token": torch.empty(1, 2, dim), "mask_token": torch.empty(1, 1, 8)},
                 "args": argparse.Namespace(num_bottleneck=3)}
         sd, notes = spec.checkpoint_filter(ckpt, {})
-        arch = spec.arch_from_weights(sd) if spec.arch_from_weights else {}
-        net = spec.build(spec.native_size, **arch) if arch else spec.build(spec.native_size)
+        net = build_for_weights(spec, spec.native_size, sd)
     own = {k: tuple(v.shape) for k, v in net.state_dict().items()}
     if name.startswith("tobo"):
-        assert arch == {"reg_tokens": 2} and net.num_prefix_tokens == 3
+        assert spec.arch_from_weights(sd) == {"reg_tokens": 2} and net.num_prefix_tokens == 3
         assert own == {k: tuple(v.shape) for k, v in sd.items()}
         assert sd["pos_embed"].shape[1] == plain["pos_embed"].shape[1] + 2 and any("2 register" in n for n in notes)
     else:

@@ -226,9 +226,8 @@ def _load_file(spec: ZooSpec, weights: str, size: int, opts: dict[str, Any]) -> 
     ckpt = read_checkpoint(resolved.path)
     sd, notes = spec.checkpoint_filter(ckpt, opts)
     del ckpt
-    arch = spec.arch_from_weights(sd) if spec.arch_from_weights is not None else {}
     with torch.device("meta"):
-        net = spec.build(size, **arch) if arch else spec.build(size)
+        net = build_for_weights(spec, size, sd)
     sd, pos_notes = adapt_pos_embed(spec, net, sd, size)
     load_strict(net, sd, source=str(resolved.path), assign=True)
     _check_materialised(net)
@@ -236,6 +235,13 @@ def _load_file(spec: ZooSpec, weights: str, size: int, opts: dict[str, Any]) -> 
     if str(resolved.path) != resolved.source:
         info.notes.insert(0, f"local file {resolved.path}")
     return net, info
+
+
+def build_for_weights(spec: ZooSpec, size: int, sd: StateDict) -> torch.nn.Module:
+    """``spec``'s network at ``size`` with what the filtered state dict ``sd`` decides
+    (:attr:`ZooSpec.arch_from_weights`, e.g. ToBo's register count), on the current device."""
+    arch = spec.arch_from_weights(sd) if spec.arch_from_weights is not None else {}
+    return spec.build(size, **arch) if arch else spec.build(size)
 
 
 def _check_materialised(net: torch.nn.Module) -> None:
