@@ -23,7 +23,7 @@ from typing import Any, Iterable, Iterator
 from evalkit.envs.base import Suite
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
-from evalkit.rollout_worker import die_with_parent, send_failure, stop_workers
+from evalkit.rollout_worker import die_with_parent, gl_threads_for, send_failure, stop_workers
 
 log = logging.getLogger(__name__)
 
@@ -85,14 +85,15 @@ class DemoWorkers:
         ctx = mp.get_context("spawn")  # a GL context or a simulator never crosses a fork
         self._workers: list[tuple[Any, Any]] = []
         try:
-            for w in range(num_workers):
-                parent, child = ctx.Pipe()
-                proc = ctx.Process(target=_worker_main, name=f"evalkit-demos-{w}",
-                                   daemon=not mp.current_process().daemon,
-                                   args=(child, suite.name, task, float(noise), render))
-                proc.start()
-                child.close()
-                self._workers.append((proc, parent))
+            with gl_threads_for(num_workers):
+                for w in range(num_workers):
+                    parent, child = ctx.Pipe()
+                    proc = ctx.Process(target=_worker_main, name=f"evalkit-demos-{w}",
+                                       daemon=not mp.current_process().daemon,
+                                       args=(child, suite.name, task, float(noise), render))
+                    proc.start()
+                    child.close()
+                    self._workers.append((proc, parent))
             for w in range(num_workers):
                 self._receive(w, "starting")
         except BaseException:

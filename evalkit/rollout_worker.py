@@ -9,7 +9,8 @@ from __future__ import annotations
 import os
 import time
 import traceback
-from typing import Any, Iterable
+from contextlib import contextmanager
+from typing import Any, Iterable, Iterator
 
 import numpy as np
 
@@ -53,6 +54,26 @@ def stop_workers(workers: Iterable[tuple[Any, Any]], wait_s: float) -> None:
             proc.kill()
             proc.join(5)
         conn.close()
+
+
+@contextmanager
+def gl_threads_for(num_workers: int) -> Iterator[None]:
+    """Start worker processes inside this block: each gets ``cores // num_workers`` (at least 1)
+    threads of Mesa's llvmpipe rasteriser (``LP_NUM_THREADS``, read when a process makes its first
+    GL context; a value the user set is kept).
+
+    One worker per core, each with llvmpipe's default of a thread per core, puts more render
+    threads than cores on the machine; the frames are the same bit for bit either way.
+    """
+    if "LP_NUM_THREADS" in os.environ:
+        yield
+        return
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    os.environ["LP_NUM_THREADS"] = str(max(1, cores // max(1, num_workers)))
+    try:
+        yield  # a spawned process takes the environment at its start
+    finally:
+        os.environ.pop("LP_NUM_THREADS", None)
 
 
 def worker_peak_rss_mib() -> float:

@@ -33,7 +33,7 @@ import numpy as np
 from evalkit.envs.base import StepResult, Suite, TaskEnv
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
-from evalkit.rollout_worker import read_inputs, stop_workers, worker_main
+from evalkit.rollout_worker import gl_threads_for, read_inputs, stop_workers, worker_main
 
 log = logging.getLogger(__name__)
 
@@ -178,19 +178,20 @@ class WorkerEnvs:
         self._owner: dict[int, int] = {}
         self._workers: list[tuple[Any, Any, list[int]]] = []
         try:
-            for w in range(num_workers):
-                indices = [j for j in range(num_envs) if j * num_workers // num_envs == w]
-                parent, child = ctx.Pipe()
-                # daemonic: stopped with this process; a daemonic process (a pool's worker) may not
-                # have daemonic children, and there the pipes closing stops them instead
-                proc = ctx.Process(target=worker_main, name=f"evalkit-rollout-{w}",
-                                   daemon=not mp.current_process().daemon,
-                                   args=(child, suite.name, task, render, camera, proprio, indices,
-                                         self._shm.name if self._shm else None, shape))
-                proc.start()
-                child.close()
-                self._workers.append((proc, parent, indices))
-                self._owner.update({j: w for j in indices})
+            with gl_threads_for(num_workers):
+                for w in range(num_workers):
+                    indices = [j for j in range(num_envs) if j * num_workers // num_envs == w]
+                    parent, child = ctx.Pipe()
+                    # daemonic: stopped with this process; a daemonic process (a pool's worker) may not
+                    # have daemonic children, and there the pipes closing stops them instead
+                    proc = ctx.Process(target=worker_main, name=f"evalkit-rollout-{w}",
+                                       daemon=not mp.current_process().daemon,
+                                       args=(child, suite.name, task, render, camera, proprio, indices,
+                                             self._shm.name if self._shm else None, shape))
+                    proc.start()
+                    child.close()
+                    self._workers.append((proc, parent, indices))
+                    self._owner.update({j: w for j in indices})
             for w in range(num_workers):
                 self._receive(w, timeout=START_TIMEOUT_S, doing="starting")
         except BaseException:

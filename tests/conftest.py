@@ -11,12 +11,14 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 # Test processes run side by side (pytest-xdist, `-n` in pyproject.toml). Each then computes with
-# its share of the cores, and so do the evalkit processes it starts (they inherit the variable):
-# more BLAS/OpenMP threads than cores spin against each other and run many times slower.
+# its share of the cores, and so do the evalkit processes it starts (they inherit the variables):
+# more BLAS/OpenMP threads than cores spin against each other and run many times slower, and Mesa's
+# llvmpipe (LP_NUM_THREADS) renders with a thread per core by default (the pixels do not depend on it).
 if os.environ.get("PYTEST_XDIST_WORKER_COUNT") and "OMP_NUM_THREADS" not in os.environ:
     _share = max(1, (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
                  // int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))
     os.environ["OMP_NUM_THREADS"] = str(_share)
+    os.environ.setdefault("LP_NUM_THREADS", str(_share))
     if "torch" in __import__("sys").modules:  # already imported: its pool is sized already
         __import__("torch").set_num_threads(_share)
 

@@ -3,6 +3,8 @@ that fails or dies fails the evaluation, naming it."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -122,3 +124,34 @@ def test_a_worker_that_fails_or_dies_is_named(gl_backend, capfd):
             envs.step([0, 1], np.zeros((2, 9)), more=True, stop_on_done=True)
     finally:
         envs.close()
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/environ"), reason="reads /proc/<pid>/environ (Linux)")
+def test_each_worker_renders_with_its_share_of_the_cores(monkeypatch, gl_backend):
+    # One worker per core, each with llvmpipe's default of a thread per core, would oversubscribe
+    # the machine: each worker starts with LP_NUM_THREADS = cores // workers, unless the user set it.
+    from evalkit.demo_workers import DemoWorkers
+
+    def worker_lp(pool) -> list[str]:
+        out = []
+        for proc, *_ in pool._workers:
+            env = dict(kv.split(b"=", 1) for kv in open(f"/proc/{proc.pid}/environ", "rb").read().split(b"\0") if kv)
+            out.append(env.get(b"LP_NUM_THREADS", b"").decode())
+        return out
+
+    suite = make_suite("metaworld")
+    cores = len(os.sched_getaffinity(0))
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    pool = WorkerEnvs(suite, "button-press-topdown", RenderSettings(width=32, height=32, backend=gl_backend), None,
+                      True, num_envs=2, num_workers=2)
+    try:
+        assert worker_lp(pool) == [str(max(1, cores // 2))] * 2
+    finally:
+        pool.close()
+    assert "LP_NUM_THREADS" not in os.environ  # this process's own renders keep Mesa's default
+    monkeypatch.setenv("LP_NUM_THREADS", "3")
+    pool = DemoWorkers(suite, "button-press-topdown", num_workers=1)
+    try:
+        assert worker_lp(pool) == ["3"]
+    finally:
+        pool.close()
