@@ -201,6 +201,10 @@ class ProtocolConfig:
             states the noisy rollout visited (DART, Laskey et al. 2017). 0 (every shipped
             protocol): noise-free demos. Demos with noise are stored and named apart
             (``<expert>+noise<sigma>``).
+        demo_max_steps: Train on at most this many steps of each demo, from its start (the
+            demos are recorded, kept and stored whole; the frames of the steps left out are
+            neither rendered nor embedded). ``None`` (every shipped protocol): whole demos. For
+            smoke checks, tests and data ablations: a set value is named in the benchmark id.
         train: Optimisation.
         eval: Rollouts.
         seeds: The run seeds the protocol asks for (``seeds=protocol`` sweeps them; the report
@@ -217,6 +221,7 @@ class ProtocolConfig:
     precision: str = "fp32"
     interpolation: str | None = None
     demo_noise: float = 0.0
+    demo_max_steps: int | None = None
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     seeds: list[int] | None = None
@@ -224,14 +229,16 @@ class ProtocolConfig:
     def as_dict(self) -> dict[str, Any]:
         """The settings a run's numbers depend on, as plain data (records, cells, ids).
 
-        ``demo_noise`` and ``eval.max_steps`` appear only when they are set: a protocol without
-        them has the record cell, settings hash and benchmark id it had before the settings
-        existed. ``seeds`` never does.
+        ``demo_noise``, ``demo_max_steps`` and ``eval.max_steps`` appear only when they are set:
+        a protocol without them has the record cell, settings hash and benchmark id it had
+        before the settings existed. ``seeds`` never does.
         """
         out = asdict(self)
         out.pop("seeds")
         if not self.demo_noise:
             out.pop("demo_noise")
+        if self.demo_max_steps is None:
+            out.pop("demo_max_steps")
         if self.eval.max_steps is None:
             out["eval"].pop("max_steps")
         return out

@@ -154,7 +154,8 @@ def training_data(spec: CellSpec, times: dict[str, float]) -> TrainingData:
         times["embed"] = time.perf_counter() - t0
     else:
         demos = ensure_demos(suite, task, spec.protocol.demos, progress=spec.progress,
-                             noise=spec.protocol.demo_noise, num_workers=spec.num_workers)
+                             noise=spec.protocol.demo_noise,
+                             num_workers=spec.num_workers).first_steps(spec.protocol.demo_max_steps)
         times["demos"] = time.perf_counter() - t0
         if state_oracle:  # the simulator's observation at every stored state; nothing rendered
             embeddings, goals = demo_state_observations(spec, demos, times), None  # the observation holds the goal

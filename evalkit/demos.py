@@ -102,6 +102,17 @@ class DemoSet:
         attempts = (eps[-1].seed - DEMO_SEED_BASE + 1) if eps else 0
         return DemoSet(self.suite, self.task, self.expert, self.tag, eps, attempts, self.path)
 
+    def first_steps(self, k: int | None) -> "DemoSet":
+        """Every episode cut to its first ``k`` steps (``protocol.demo_max_steps``; ``None``: whole).
+
+        Attempts and metrics stay those of the whole recorded episodes: which demos are kept does
+        not change, only how much of each the policy learns from.
+        """
+        if k is None:
+            return self
+        eps = [Episode(e.seed, e.states[:k], e.actions[:k], e.proprio[:k], dict(e.metrics)) for e in self.episodes]
+        return DemoSet(self.suite, self.task, self.expert, self.tag, eps, self.attempts, self.path)
+
     def summary(self) -> dict[str, Any]:
         """What a run record says about its demos."""
         return {

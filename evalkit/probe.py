@@ -209,7 +209,8 @@ def run_probe(spec: Any, settings: ProbeSettings) -> dict[str, Any]:
     times = {"demos": 0.0, "render": 0.0, "embed": 0.0, "states": 0.0, "fit": 0.0}
     t0 = time.perf_counter()
     demos = ensure_demos(spec.suite, spec.task, spec.protocol.demos, progress=spec.progress,
-                         noise=spec.protocol.demo_noise, num_workers=spec.num_workers)
+                         noise=spec.protocol.demo_noise,
+                         num_workers=spec.num_workers).first_steps(spec.protocol.demo_max_steps)
     times["demos"] = time.perf_counter() - t0
     cache = EmbeddingCache(progress=spec.progress)
     t0 = time.perf_counter()

@@ -200,9 +200,10 @@ def _most_workers(spec: CellSpec, run: TrainedRun) -> int:
 
 def check_cell(spec: CellSpec) -> None:
     """Settings that cannot go together, refused before any work."""
-    if spec.demos_path and spec.protocol.demo_noise:
-        raise EvalkitError("protocol.demo_noise applies to the demos evalkit's expert records; "
-                           "drop it, or drop demos_path=")
+    for key in ("demo_noise", "demo_max_steps"):
+        if spec.demos_path and getattr(spec.protocol, key):
+            raise EvalkitError(f"protocol.{key} applies to the demos evalkit's expert records; "
+                               "drop it, or drop demos_path=")
     if spec.backbone.inputs == "state" and spec.demos_path:
         raise EvalkitError("backbone=state reads the simulator states of evalkit's own demos; "
                            "drop demos_path= (external demo files hold frames, not states)")

@@ -1,8 +1,8 @@
 """Helpers shared by the sweep, launcher and report tests: the shrunk real config, a runner.
 
-The shrunk config is a real MetaWorld run made small (1 demo, 1 episode of 20 steps, 1 epoch, 64x64
-renders, the tiny random backbone). Test modules share one ``EVALKIT_HOME`` per pytest
-session, so the demo, its frames and embeddings are made once.
+The shrunk config is a real MetaWorld run made small (the first 50 steps of 1 demo, 1 episode of 20
+steps, 1 epoch, 64x64 renders, the tiny random backbone). Test modules share one ``EVALKIT_HOME`` per
+pytest session, so the demo, its frames and embeddings are made once.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from typing import Any
 SHRUNK = [
     "backbone=tiny_test", "suite=metaworld", "task=button-press-topdown", "protocol=quick",
     "protocol.demos=1", "protocol.eval.episodes=1", "protocol.train.length=1", "protocol.train.eval_every=1",
-    "protocol.train.eval_offset=0", "protocol.eval.max_steps=20", "render.width=64", "render.height=64",
+    "protocol.train.eval_offset=0", "protocol.eval.max_steps=20", "protocol.demo_max_steps=50", "render.width=64", "render.height=64",
 ]
 
 

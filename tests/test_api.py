@@ -8,7 +8,7 @@ import evalkit
 from evalkit.errors import UnknownKeyError, ValueRangeError
 from sweep_helpers import SHRUNK, load, records, run_evalkit, shared_home
 
-PROTOCOL = {"name": "quick", "demos": 1, "eval": {"episodes": 1, "max_steps": 20},
+PROTOCOL = {"name": "quick", "demos": 1, "demo_max_steps": 50, "eval": {"episodes": 1, "max_steps": 20},
             "train": {"length": 1, "eval_every": 1, "eval_offset": 0}}
 SETTINGS = dict(protocol=PROTOCOL, render={"width": 64, "height": 64}, progress=False)
 

@@ -13,7 +13,7 @@ import pytest
 SHRUNK = [
     "backbone=tiny_test", "suite=metaworld", "task=button-press-topdown", "protocol=quick",
     "protocol.demos=1", "protocol.eval.episodes=1", "protocol.train.length=2", "protocol.train.eval_every=1",
-    "protocol.train.eval_offset=0", "protocol.eval.max_steps=20", "render.width=64", "render.height=64",
+    "protocol.train.eval_offset=0", "protocol.eval.max_steps=20", "protocol.demo_max_steps=50", "render.width=64", "render.height=64",
 ]
 
 
@@ -104,6 +104,7 @@ def test_quick_run_end_to_end_and_reuse(tmp_path, gl_backend):
     assert rec["protocol"]["differences_from_paper"]["demos"] == 1
     assert "protocol=quick(" in rec["benchmark_id"] and "render=64x64-nosh-norefl-ms0" in rec["benchmark_id"]
     assert "eval.max_steps=20" in rec["benchmark_id"]  # episodes cut short: not the protocol's numbers
+    assert "demo_max_steps=50" in rec["benchmark_id"] and rec["demos"]["steps"] == 50  # so are the demos
     assert {ep["steps"] for e in rec["evaluations"] for ep in e["episodes"]} == {20}
     assert rec["demos"]["expert"] == "metaworld-scripted-v3"
     assert rec["benchmark_id"].endswith("|demos=metaworld-scripted-v3")  # who made the demos

@@ -113,3 +113,44 @@ def test_every_suite_protocol_section_is_valid_protocol_data():
     bad = {"name": "s", "protocols": {"paper": {"demoz": 3}}}
     with pytest.raises(EvalkitError, match="demoz"):
         resolve_protocol(OmegaConf.load(CONF / "protocol" / "paper.yaml"), bad)
+
+
+@pytest.mark.sim
+def test_demo_max_steps_cuts_each_stored_demo_and_is_named(tmp_path, monkeypatch):
+    import dataclasses
+
+    from evalkit.backbones import create_backbone
+    from evalkit.config import ProtocolConfig, check_override
+    from evalkit.demos import ensure_demos
+    from evalkit.envs import make_suite
+    from evalkit.errors import EvalkitError, ValueRangeError
+    from evalkit.policies.bc import BCPolicyConfig
+    from evalkit.render import RenderSettings
+    from evalkit.runner import CellSpec, check_cell
+
+    assert "demo_max_steps" not in ProtocolConfig().as_dict()  # records and ids of whole-demo protocols as before
+    with pytest.raises(ValueRangeError, match="protocol.demo_max_steps"):
+        check_override("protocol.demo_max_steps", "0")
+    monkeypatch.setenv("EVALKIT_HOME", str(tmp_path))
+    suite = make_suite("metaworld")
+    whole = ensure_demos(suite, "button-press-topdown", 1, progress=False)
+    cut = whole.first_steps(50)
+    (a,), (b,) = whole.episodes, cut.episodes
+    assert len(a.actions) == 500 and [len(b.states), len(b.actions), len(b.proprio)] == [50, 50, 50]
+    assert (b.states == a.states[:50]).all() and (b.actions == a.actions[:50]).all() and b.seed == a.seed
+    assert b.fingerprint() != a.fingerprint()  # frames and embeddings are cached apart
+    assert cut.attempts == whole.attempts and b.metrics == a.metrics  # which demos are kept is unchanged
+    assert cut.summary()["steps"] == 50 and whole.first_steps(None) is whole
+    assert len(ensure_demos(suite, "button-press-topdown", 1, progress=False).episodes[0].actions) == 500  # stored whole
+
+    def spec(protocol, **kw):
+        return CellSpec(suite=suite, task="button-press-topdown", camera="top_cap2",
+                        backbone=create_backbone("tiny_test", weights="random"), protocol=protocol,
+                        reference_protocol=ProtocolConfig(), policy=BCPolicyConfig(), policy_name="mjrl",
+                        render=RenderSettings(), seed=0, results_dir=tmp_path, **kw)
+
+    quick = ProtocolConfig(name="quick")
+    assert "demo_max_steps=50" in spec(dataclasses.replace(quick, demo_max_steps=50)).bench_id
+    assert "demo_max_steps" not in spec(quick).bench_id
+    with pytest.raises(EvalkitError, match="protocol.demo_max_steps applies to the demos evalkit's expert records"):
+        check_cell(spec(dataclasses.replace(quick, demo_max_steps=50), demos_path=tmp_path))

@@ -19,7 +19,7 @@ from evalkit.progress import LogProgress, progress
 ROOT = Path(__file__).resolve().parent.parent
 SHRUNK = ["backbone=tiny_test", "suite=metaworld", "task=button-press-topdown", "protocol=quick", "protocol.demos=1",
           "protocol.eval.episodes=1", "protocol.train.length=1", "protocol.train.eval_every=1",
-          "protocol.train.eval_offset=0", "protocol.eval.max_steps=20", "render.width=32", "render.height=32"]
+          "protocol.train.eval_offset=0", "protocol.eval.max_steps=20", "protocol.demo_max_steps=50", "render.width=32", "render.height=32"]
 
 
 def _bad_entries(folder: Path) -> list[Path]:
