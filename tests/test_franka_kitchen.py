@@ -420,17 +420,18 @@ def test_run_without_camera_evaluates_both_protocol_cameras(tmp_path: Path, gl_b
     out = run_evalkit("run", "backbone=tiny_test", "suite=franka_kitchen", "task=knob1_on", "protocol=quick",
                       f"demos_path={tmp_path / 'data'}", "protocol.demos=2", "protocol.eval.episodes=1",
                       "protocol.train.length=2", "protocol.train.eval_every=1",
-                      "protocol.train.eval_offset=0", "protocol.train.batch_size=4", "render.width=64",
-                      "render.height=64", f"results_dir={res}", home=tmp_path / "home", cwd=tmp_path)
+                      "protocol.train.eval_offset=0", "protocol.train.batch_size=4", "protocol.eval.max_steps=20",
+                      "render.width=64", "render.height=64", f"results_dir={res}", home=tmp_path / "home",
+                      cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
     cams = sorted(load(p)["cell"]["camera"] for p in records(res))
     assert cams == ["left_cap2", "right_cap2"]
     out = run_evalkit("run", "backbone=tiny_test", "suite=franka_kitchen", "task=knob1_on", "protocol=quick",
                       f"demos_path={tmp_path / 'data'}", "protocol.demos=2", "protocol.eval.episodes=1",
                       "protocol.train.length=2", "protocol.train.eval_every=1",
-                      "protocol.train.eval_offset=0", "protocol.train.batch_size=4", "render.width=64",
-                      "render.height=64", "camera=right_cap2", f"results_dir={res}", home=tmp_path / "home",
-                      cwd=tmp_path)
+                      "protocol.train.eval_offset=0", "protocol.train.batch_size=4", "protocol.eval.max_steps=20",
+                      "render.width=64", "render.height=64", "camera=right_cap2", f"results_dir={res}",
+                      home=tmp_path / "home", cwd=tmp_path)
     assert out.returncode == 0 and "reused record" in out.stdout and "left_cap2" not in out.stdout, out.stdout
 
 

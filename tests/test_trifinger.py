@@ -275,7 +275,8 @@ def test_expert_success_over_seeds(make_env) -> None:
 def test_shrunk_move_cube_run_conditions_on_the_goal(tmp_path: Path, gl_backend: str) -> None:
     args = ["run", "backbone=tiny_test", "suite=trifinger", "task=move_cube", "protocol=quick", "protocol.demos=1",
             "protocol.eval.episodes=1", "protocol.train.length=2", "protocol.train.eval_every=1",
-            "protocol.train.eval_offset=0", "render.width=32", "render.height=32", f"results_dir={tmp_path / 'res'}"]
+            "protocol.train.eval_offset=0", "protocol.eval.max_steps=20", "protocol.demo_max_steps=20",
+            "render.width=32", "render.height=32", f"results_dir={tmp_path / 'res'}"]
     env = {**os.environ, "EVALKIT_HOME": str(tmp_path / "home")}
     out = subprocess.run([sys.executable, "-m", "evalkit", *args], capture_output=True, text=True, cwd=tmp_path,
                          env=env, timeout=600)
