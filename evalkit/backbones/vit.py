@@ -9,7 +9,6 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-import timm
 import torch
 
 from evalkit.backbones.base import Backbone, Preprocessing, WeightsInfo, tensor_sha256
@@ -68,6 +67,8 @@ def build_vit(arch_key: str, img_size: int | None = None) -> torch.nn.Module:
         from timm.models.vision_transformer import VisionTransformer
 
         return VisionTransformer(num_classes=0, global_pool="token", **kwargs)
+    import timm  # here, not at the top: listing the backbones (every command's name check) needs no timm
+
     return timm.create_model(arch, pretrained=False, num_classes=0, global_pool="token", **kwargs)
 
 
