@@ -96,13 +96,15 @@ def make_vit_backbone(
     if isinstance(preprocessing.mean, list) or isinstance(preprocessing.std, list):
         preprocessing = Preprocessing(**{**preprocessing.as_dict(), "mean": tuple(preprocessing.mean),
                                          "std": tuple(preprocessing.std)})
+    # The file first (a local path, https URL or hf://<repo>/<file>): a missing one is refused before
+    # the network is built.
+    resolved = None if weights is None or weights == "random" else resolve_weights(str(weights))
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(RANDOM_SEED)
         net = build_vit(arch_key, img_size=preprocessing.input_size)
-    if weights is None or weights == "random":
+    if resolved is None:
         info = WeightsInfo(source=f"random(seed={RANDOM_SEED})", sha256=tensor_sha256(net.state_dict()))
     else:
-        resolved = resolve_weights(str(weights))  # a local path, https URL or hf://<repo>/<file>
         sd = checkpoint_filter(read_checkpoint(resolved.path))
         load_strict(net, sd, source=str(resolved.path))
         info = WeightsInfo(source=resolved.source, sha256=resolved.sha256)
