@@ -61,7 +61,7 @@ def benchmark_id(suite: Suite, camera: str, render: RenderSettings, protocol: Pr
     ``metaworld3.1.1-mujoco3.3.0|cam=top_cap2|render=224x224-nosh-norefl-ms0|protocol=quick(demos=5,...)``.
     """
     proto = protocol.name
-    if reference is not None and protocol.name != reference.name:
+    if reference is not None:  # also a paper protocol with overrides: protocol=paper(demos=100)
         diffs = protocol_differences(protocol, reference)
         diffs.pop("precision", None)
         if diffs:

@@ -152,5 +152,8 @@ def test_demo_max_steps_cuts_each_stored_demo_and_is_named(tmp_path, monkeypatch
     quick = ProtocolConfig(name="quick")
     assert "demo_max_steps=50" in spec(dataclasses.replace(quick, demo_max_steps=50)).bench_id
     assert "demo_max_steps" not in spec(quick).bench_id
+    # the paper protocol with a setting changed is not the paper protocol: the id says which
+    assert "|protocol=paper(demo_max_steps=50)|" in spec(ProtocolConfig(demo_max_steps=50)).bench_id
+    assert "|protocol=paper|" in spec(ProtocolConfig()).bench_id
     with pytest.raises(EvalkitError, match="protocol.demo_max_steps applies to the demos evalkit's expert records"):
         check_cell(spec(dataclasses.replace(quick, demo_max_steps=50), demos_path=tmp_path))
