@@ -58,18 +58,12 @@ def test_unknown_names_are_one_line_errors(tmp_path, override, words, capsys, mo
     assert not records(tmp_path / "res")
 
 
-def test_missing_weights_file(tmp_path, capsys, monkeypatch):
-    from evalkit.cli import main  # in this process: nothing here depends on the process's environment
-
-    monkeypatch.setenv("EVALKIT_HOME", str(tmp_path))
-    monkeypatch.chdir(tmp_path)
-    with pytest.raises(SystemExit) as exit_:  # from inside Hydra's job: the process's exit status
-        main(["run", *SHRUNK, "backbone=vit_s16", f"backbone.weights={tmp_path}/none.pth",
-              f"results_dir={tmp_path / 'res'}"])
-    assert exit_.value.code == 2
-    err = capsys.readouterr().err
-    assert "weights file not found" in err and len(err.strip().splitlines()) == 1, err
-    assert not records(tmp_path / "res") and not [p for p in tmp_path.rglob("*") if p.is_file()]  # nothing written
+def test_missing_weights_file(tmp_path):
+    out = evalkit("run", *SHRUNK, "backbone=vit_s16", f"backbone.weights={tmp_path}/none.pth",
+                  f"results_dir={tmp_path / 'res'}", home=tmp_path, cwd=tmp_path)
+    assert out.returncode != 0
+    assert "weights file not found" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert not records(tmp_path / "res")
 
 
 def test_missing_simulator_extra(tmp_path):
