@@ -59,6 +59,8 @@ def test_unknown_names_are_one_line_errors(tmp_path, override, words, capsys, mo
 
 
 def test_missing_weights_file(tmp_path):
+    # A subprocess: an error raised inside Hydra's job cannot be tested in this process, since the job
+    # points logging at pytest's captured streams, and every later test of the worker then fails.
     out = evalkit("run", *SHRUNK, "backbone=vit_s16", f"backbone.weights={tmp_path}/none.pth",
                   f"results_dir={tmp_path / 'res'}", home=tmp_path, cwd=tmp_path)
     assert out.returncode != 0
