@@ -167,7 +167,16 @@ class DMCTaskEnv(TaskEnv):
         return np.zeros(0, dtype=np.float32)
 
     def observation(self) -> np.ndarray:
-        """dm_control's observation, flattened in its key order (for state-based users)."""
+        """dm_control's observation of the current state, flattened in its key order (the state
+        oracle's input).
+
+        A forward pass (keeping the solver's warm start, so the physics that follows is unchanged)
+        comes first: dm_control's step leaves the acceleration-stage sensors from before its last
+        integration, so right after a step finger_spin's ``touch`` still held the previous
+        state's contacts, and differed from what :meth:`state_observations` reads at the same
+        stored state (3 of 200 steps of a random episode, by up to 1.5).
+        """
+        forward_keeping_warmstart(self.model, self.data)
         obs = self._env.task.get_observation(self.physics)
         return np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1) for v in obs.values()])
 

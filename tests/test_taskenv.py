@@ -73,3 +73,28 @@ def test_an_episode_depends_on_its_seed_only(suite_name, task, suite_env):
             _episode(env, 5, other)
         for i, (got, want) in enumerate(zip(_episode(env, 5, acts), expected)):
             np.testing.assert_array_equal(got, want, err_msg=f"after {before}: step {i // 2}")
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("suite_name,task", ALL_TASKS)
+def test_the_state_oracle_trains_on_what_the_live_episode_observed(suite_name, task, suite_env):
+    """``state_observations`` (the state oracle's training inputs, read at stored states) equals
+    ``observation()`` as a live episode read it after each reset and step (its evaluation inputs).
+    It did not for finger_spin (dm_control's step left the touch sensors of the state before)
+    nor for drawer-open's first step (MetaWorld's reset observation)."""
+    suite = get_suite_class(suite_name)()
+    try:
+        suite.check_available()
+    except MissingExtraError:
+        pytest.skip(f"{suite_name} is not installed")
+    spec = suite.task_spec(task)
+    env = suite_env(suite, task)
+    env.reset(7)
+    rng = np.random.default_rng(0)
+    states, live = [], []
+    for _ in range(40):
+        states.append(env.get_state())
+        live.append(np.asarray(env.observation(), dtype=np.float64))
+        env.step(rng.uniform(spec.action_low, spec.action_high, spec.action_dim).astype(np.float32))
+    oracle = env.state_observations(7, np.stack(states))
+    np.testing.assert_allclose(oracle, np.stack(live), rtol=0, atol=1e-12)  # TriFinger: ~2e-16 from pybullet

@@ -7,7 +7,7 @@ qvel, TriFinger's fingertips, cube pose and goal) beside the proprioception. It 
 cloning and evaluation apart from vision: a task whose BC-from-state success is far below its
 expert's has a problem that no backbone can be blamed for.
 
-Records name it plainly (``backbone.inputs: state``; ``cam=none|render=none|inputs=state-oracle-v2``
+Records name it plainly (``backbone.inputs: state``; ``cam=none|render=none|inputs=state-oracle-v3``
 in the benchmark id), and ``evalkit report`` keeps it out of every table of vision backbones.
 """
 
@@ -22,9 +22,10 @@ from evalkit.backbones.base import Backbone, Preprocessing, WeightsInfo
 from evalkit.backbones.registry import register_backbone
 from evalkit.errors import EvalkitError
 
-STATE_ORACLE_VERSION = 2
-"""Bumped when a suite's observation changes (2: Franka Kitchen's includes the desk shift); part of
-the oracle's architecture name, so of its benchmark ids and records."""
+STATE_ORACLE_VERSION = 3
+"""Bumped when a suite's observation changes (2: Franka Kitchen's includes the desk shift; 3: DMC's is
+read after a forward pass, so finger_spin's touch sensors are the current state's, as in the
+training observations); part of the oracle's architecture name, so of its benchmark ids and records."""
 
 
 class StateOracle(Backbone):
