@@ -47,17 +47,23 @@ def _episode(env, seed: int, actions: np.ndarray) -> list[np.ndarray]:
 ALL_TASKS = [(s, t) for s in list_suites() for t in get_suite_class(s).tasks]
 
 
+def _installed(suite_name: str):
+    """The suite, or a skip when its simulator extra is not installed."""
+    suite = get_suite_class(suite_name)()
+    try:
+        suite.check_available()
+    except MissingExtraError:
+        pytest.skip(f"{suite_name} is not installed")
+    return suite
+
+
 @pytest.mark.sim
 @pytest.mark.parametrize("suite_name,task", ALL_TASKS)
 def test_an_episode_depends_on_its_seed_only(suite_name, task, suite_env):
     """Whatever an env ran before (another seed, a short step from this very start, the same
     seed), ``reset(seed)`` and the same actions give exactly a fresh env's states and
     observations: what lets rollout workers reuse their envs across episodes."""
-    suite = get_suite_class(suite_name)()
-    try:
-        suite.check_available()
-    except MissingExtraError:
-        pytest.skip(f"{suite_name} is not installed")
+    suite = _installed(suite_name)
     spec = suite.task_spec(task)
     rng = np.random.default_rng(1)
     acts, other = rng.uniform(spec.action_low, spec.action_high, size=(2, 8, spec.action_dim))
@@ -82,11 +88,7 @@ def test_the_state_oracle_trains_on_what_the_live_episode_observed(suite_name, t
     ``observation()`` as a live episode read it after each reset and step (its evaluation inputs).
     It did not for finger_spin (dm_control's step left the touch sensors of the state before)
     nor for drawer-open's first step (MetaWorld's reset observation)."""
-    suite = get_suite_class(suite_name)()
-    try:
-        suite.check_available()
-    except MissingExtraError:
-        pytest.skip(f"{suite_name} is not installed")
+    suite = _installed(suite_name)
     spec = suite.task_spec(task)
     env = suite_env(suite, task)
     env.reset(7)
