@@ -142,13 +142,16 @@ class TaskEnv(abc.ABC):
 
         What the state oracle (``backbone=state``) trains on: ``float64 [T, D]``, equal to the
         observations the live episode saw. The default restores each state and reads the
-        observation; a suite whose observation also depends on the past (MetaWorld's
+        observation (a first state equal to the reset's is read as the reset left it, as the live
+        episode read it); a suite whose observation also depends on the past (MetaWorld's
         previous-frame half) overrides it.
         """
         self.reset(seed)
+        start = self.get_state()
         out = []
-        for state in states:
-            self.set_state(state)
+        for i, state in enumerate(states):
+            if i or not np.array_equal(state, start):  # a demo's first state is its reset's: read as reset
+                self.set_state(state)
             obs = self.observation()
             if obs is None:
                 raise EvalkitError(f"{self.spec.suite}/{self.spec.name} exposes no observation(): "

@@ -206,14 +206,11 @@ class MetaWorldTaskEnv(MujocoTaskEnv):
         :meth:`set_state` fills the previous-frame half with the current frame (as after a
         reset); here each step's previous-frame half is the step before's current-frame half,
         as MetaWorld's ``_get_obs`` keeps it (both halves have the same bounds, so clipping
-        commutes with the copy). The first state's is the reset's own observation: MetaWorld's
-        reset reads it before its last forward pass, and in drawer-open its hand position differs
-        from the stored state's by ~8e-5.
+        commutes with the copy). The first state's is the reset's own observation (the base
+        method reads a demo's first state as reset): MetaWorld's reset reads it before its last
+        forward pass, and in drawer-open its hand position differs from the stored state's by ~8e-5.
         """
         obs = super().state_observations(seed, states)
-        self.reset(seed)
-        if len(states) and np.array_equal(self.get_state(), states[0]):  # a demo's first state is its reset's
-            obs[0] = self.observation()
         half = (obs.shape[1] - 3) // 2  # [current (18), previous (18), goal (3)]
         obs[1:, half : 2 * half] = obs[:-1, :half]
         return obs

@@ -65,11 +65,12 @@ def gl_threads_for(num_workers: int) -> Iterator[None]:
     One worker per core, each with llvmpipe's default of a thread per core, puts more render
     threads than cores on the machine; the frames are the same bit for bit either way.
     """
+    from evalkit.workers import usable_cores  # here: evalkit.workers imports this module
+
     if "LP_NUM_THREADS" in os.environ:
         yield
         return
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    os.environ["LP_NUM_THREADS"] = str(max(1, cores // max(1, num_workers)))
+    os.environ["LP_NUM_THREADS"] = str(max(1, usable_cores() // max(1, num_workers)))
     try:
         yield  # a spawned process takes the environment at its start
     finally:
