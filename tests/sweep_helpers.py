@@ -10,9 +10,10 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
+
+import forked_cli
 
 SHRUNK = [
     "backbone=tiny_test", "suite=metaworld", "task=button-press-topdown", "protocol=quick",
@@ -34,15 +35,16 @@ def env_for(home: Path, **extra: str) -> dict[str, str]:
             "PYTHONUNBUFFERED": "1", **extra}
 
 
-def evalkit_cmd(*args: str) -> list[str]:
-    """``python -m evalkit <args>`` with this interpreter."""
-    return [sys.executable, "-m", "evalkit", *args]
-
-
 def run_evalkit(*args: str, home: Path, cwd: Path, timeout: float = 600, **env: str) -> subprocess.CompletedProcess:
-    """Run evalkit to completion and capture its output."""
-    return subprocess.run(evalkit_cmd(*args), capture_output=True, text=True, cwd=cwd, env=env_for(home, **env),
-                          timeout=timeout)
+    """Run ``python -m evalkit <args>`` to completion in a process of its own (forked with torch, timm and
+    Hydra imported: :mod:`forked_cli`) and capture its output."""
+    return forked_cli.run(list(args), cwd=cwd, env=env_for(home, **env), timeout=timeout)
+
+
+def start_evalkit(*args: str, home: Path, cwd: Path, **env: str) -> forked_cli.ForkedProcess:
+    """Start ``python -m evalkit <args>`` in a session of its own (``os.killpg(proc.pid, ...)`` stops it
+    and everything it started)."""
+    return forked_cli.popen(list(args), cwd=cwd, env=env_for(home, **env))
 
 
 def records(results: Path) -> list[Path]:

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+import forked_cli
+
 SHRUNK = [
     "backbone=tiny_test", "suite=metaworld", "task=button-press-topdown", "protocol=quick",
     "protocol.demos=1", "protocol.eval.episodes=1", "protocol.train.length=2", "protocol.train.eval_every=1",
@@ -18,9 +20,9 @@ SHRUNK = [
 
 
 def evalkit(*args: str, home: Path, cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+    """``python -m evalkit <args>`` in a process of its own (:mod:`forked_cli`), its output captured."""
     e = {**os.environ, "EVALKIT_HOME": str(home), **(env or {})}
-    return subprocess.run([sys.executable, "-m", "evalkit", *args], capture_output=True, text=True, cwd=cwd,
-                          env=e, timeout=600)
+    return forked_cli.run(list(args), cwd=cwd, env=e)
 
 
 def records(results: Path) -> list[Path]:
@@ -59,7 +61,7 @@ def test_unknown_names_are_one_line_errors(tmp_path, override, words, capsys, mo
 
 
 def test_missing_weights_file(tmp_path):
-    # A subprocess: an error raised inside Hydra's job cannot be tested in this process, since the job
+    # A process of its own: an error raised inside Hydra's job cannot be tested in this process, since the job
     # points logging at pytest's captured streams, and every later test of the worker then fails.
     out = evalkit("run", *SHRUNK, "backbone=vit_s16", f"backbone.weights={tmp_path}/none.pth",
                   f"results_dir={tmp_path / 'res'}", home=tmp_path, cwd=tmp_path)
@@ -128,3 +130,14 @@ def test_quick_run_end_to_end_and_reuse(tmp_path, gl_backend):
     rec1 = json.loads(new.read_text())
     assert rec1["embedding_cache"] == {"hits": 1, "computed": 0, "frames_embedded": 0}
     assert not list(res.rglob("*.tmp")) and not list((tmp_path / "home").rglob("*.tmp"))
+
+
+@pytest.mark.parametrize("args", [["list"], ["run", "backbone=nope"]])
+def test_a_forked_command_is_the_command(tmp_path, args):
+    # The tests' forked commands (forked_cli) print, and exit with, what `python -m evalkit` does.
+    env = {**os.environ, "EVALKIT_HOME": str(tmp_path)}
+    real = subprocess.run([sys.executable, "-m", "evalkit", *args], capture_output=True, text=True, cwd=tmp_path,
+                          env=env, timeout=600)
+    forked = forked_cli.run(args, cwd=tmp_path, env=env)
+    assert (forked.returncode, forked.stdout, forked.stderr) == (real.returncode, real.stdout, real.stderr)
+    assert forked.returncode == (0 if args == ["list"] else 2)

@@ -15,6 +15,7 @@ import pytest
 from evalkit.entries import (NonFiniteError, load_checked, require_finite, save_checked_npy, save_checked_npz,
                              sidecar_path)
 from evalkit.progress import LogProgress, progress
+import forked_cli
 
 ROOT = Path(__file__).resolve().parent.parent
 SHRUNK = ["backbone=tiny_test", "suite=metaworld", "task=button-press-topdown", "protocol=quick", "protocol.demos=1",
@@ -77,9 +78,8 @@ def test_bad_cache_entries_are_recomputed_and_the_run_says_so(tmp_path, gl_backe
     env = {**os.environ, "EVALKIT_HOME": str(home)}
 
     def run(*extra):
-        out = subprocess.run([sys.executable, "-m", "evalkit", "run", *SHRUNK, f"render.backend={gl_backend}",
-                              f"results_dir={res}", *extra], capture_output=True, text=True, cwd=tmp_path, env=env,
-                             timeout=600)
+        out = forked_cli.run(["run", *SHRUNK, f"render.backend={gl_backend}", f"results_dir={res}", *extra],
+                             cwd=tmp_path, env=env)
         assert out.returncode == 0, out.stderr[-3000:]
         (rec,) = [json.loads(p.read_text()) for p in (res / "runs").glob("*.json")]
         return out, rec
@@ -110,9 +110,8 @@ def test_nan_weights_fail_the_run_naming_the_weights_and_write_no_record(tmp_pat
     weights = tmp_path / "nan.pth"
     torch.save({"model": sd}, weights)
     res = tmp_path / "res"
-    out = subprocess.run([sys.executable, "-m", "evalkit", "run", *SHRUNK, f"backbone.weights={weights}",
-                          f"render.backend={gl_backend}", f"results_dir={res}"], capture_output=True, text=True,
-                         cwd=tmp_path, env={**os.environ, "EVALKIT_HOME": str(tmp_path / "home")}, timeout=600)
+    out = forked_cli.run(["run", *SHRUNK, f"backbone.weights={weights}", f"render.backend={gl_backend}",
+                          f"results_dir={res}"], cwd=tmp_path, env={**os.environ, "EVALKIT_HOME": str(tmp_path / "home")})
     assert out.returncode != 0
     err = [ln for ln in out.stderr.splitlines() if ln.startswith("evalkit: error")]
     assert err and "NaN or inf" in err[-1] and str(weights) in err[-1], out.stderr[-2000:]
@@ -155,7 +154,7 @@ def _kill_and_rerun(tmp_path: Path, gl_backend: str, iterations: int, seed: int)
     import time
 
     def cmd(res: Path) -> list[str]:
-        return [sys.executable, "-m", "evalkit", "run", *SHRUNK, f"render.backend={gl_backend}", f"results_dir={res}"]
+        return ["run", *SHRUNK, f"render.backend={gl_backend}", f"results_dir={res}"]
 
     def metrics(res: Path) -> tuple:
         (rec,) = [json.loads(p.read_text()) for p in (res / "runs").glob("*.json")]
@@ -163,8 +162,7 @@ def _kill_and_rerun(tmp_path: Path, gl_backend: str, iterations: int, seed: int)
 
     ref_home = tmp_path / "ref-home"
     t0 = time.perf_counter()
-    out = subprocess.run(cmd(tmp_path / "ref"), capture_output=True, text=True, cwd=tmp_path, timeout=600,
-                         env={**os.environ, "EVALKIT_HOME": str(ref_home)})
+    out = forked_cli.run(cmd(tmp_path / "ref"), cwd=tmp_path, env={**os.environ, "EVALKIT_HOME": str(ref_home)})
     assert out.returncode == 0, out.stderr[-3000:]
     duration = time.perf_counter() - t0
     reference = metrics(tmp_path / "ref")
@@ -172,12 +170,11 @@ def _kill_and_rerun(tmp_path: Path, gl_backend: str, iterations: int, seed: int)
     for i in range(iterations):
         home, res = tmp_path / f"home{i}", tmp_path / f"res{i}"
         env = {**os.environ, "EVALKIT_HOME": str(home)}
-        proc = subprocess.Popen(cmd(res), cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, start_new_session=True)
+        proc = forked_cli.popen(cmd(res), cwd=tmp_path, env=env)  # a session of its own
         time.sleep(rng.uniform(0.2, 1.0) * duration)  # anywhere: demos, frames, embeddings, training, the record
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(timeout=60)
-        again = subprocess.run(cmd(res), capture_output=True, text=True, cwd=tmp_path, env=env, timeout=600)
+        again = forked_cli.run(cmd(res), cwd=tmp_path, env=env)
         assert again.returncode == 0, again.stderr[-3000:]
         assert metrics(res) == reference, f"kill {i} changed the record"
         leftovers = [p for p in [*home.rglob("*.tmp"), *res.rglob("*.tmp")]]

@@ -7,14 +7,13 @@ import importlib.util
 import json
 import os
 import signal
-import subprocess
 import time
 
 import pytest
 
 from evalkit.errors import EvalkitError
 from evalkit.sweep import check_launcher
-from sweep_helpers import SHRUNK, env_for, evalkit_cmd, load, records, run_evalkit, shared_home
+from sweep_helpers import SHRUNK, load, records, run_evalkit, shared_home, start_evalkit
 
 
 def _compose(overrides: list[str]):
@@ -99,8 +98,7 @@ def test_a_killed_sweep_worker_is_named_and_the_rerun_completes_its_cell(tmp_pat
     res = tmp_path / "res"
     args = ["run", "-m", "launcher=joblib", "launcher.n_jobs=2", "launcher.torch_threads=1", *SHRUNK,
             "seed=0,1", f"results_dir={res}"]
-    proc = subprocess.Popen(evalkit_cmd(*args), cwd=tmp_path, env=env_for(home), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = start_evalkit(*args, home=home, cwd=tmp_path)
     running = res / "runs" / ".running"
     victim = None
     try:

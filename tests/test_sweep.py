@@ -14,7 +14,7 @@ from omegaconf import OmegaConf
 
 from evalkit.errors import EvalkitError
 from evalkit.sweep import clean_stale_tmp, expand_seeds, protocol_seeds, seed_skipped
-from sweep_helpers import SHRUNK, env_for, evalkit_cmd, load, records, run_evalkit, shared_home
+from sweep_helpers import SHRUNK, load, records, run_evalkit, shared_home, start_evalkit
 
 
 def _seed_arg(argv: list[str]) -> str:
@@ -141,8 +141,7 @@ def test_sweep_resumes_after_sigkill(tmp_path, tmp_path_factory, gl_backend):
     home = shared_home(tmp_path_factory)
     res = tmp_path / "res"
     args = ["run", "-m", *SHRUNK, "seed=0,1", f"results_dir={res}"]
-    proc = subprocess.Popen(evalkit_cmd(*args), cwd=tmp_path, env=env_for(home), stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = start_evalkit(*args, home=home, cwd=tmp_path)
     running = res / "runs" / ".running"
     try:
         deadline = time.time() + 400  # the second cell has started (its marker is there): stop, then kill

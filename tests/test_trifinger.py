@@ -18,6 +18,7 @@ from evalkit.envs.trifinger import CUBE_HALF_WIDTH, STATE_SIZE, move_scaled_succ
 from evalkit.envs.trifinger_demos import load_cortexbench_demos
 from evalkit.errors import EvalkitError, UnknownNameError
 from evalkit.render import RenderSettings
+import forked_cli
 
 SUITE = make_suite("trifinger")
 SIZE = 64
@@ -278,8 +279,7 @@ def test_shrunk_move_cube_run_conditions_on_the_goal(tmp_path: Path, gl_backend:
             "protocol.train.eval_offset=0", "protocol.eval.max_steps=20", "protocol.demo_max_steps=20",
             "render.width=32", "render.height=32", f"results_dir={tmp_path / 'res'}"]
     env = {**os.environ, "EVALKIT_HOME": str(tmp_path / "home")}
-    out = subprocess.run([sys.executable, "-m", "evalkit", *args], capture_output=True, text=True, cwd=tmp_path,
-                         env=env, timeout=600)
+    out = forked_cli.run(args, cwd=tmp_path, env=env)
     assert out.returncode == 0, out.stderr[-3000:]
     (path,) = sorted((tmp_path / "res" / "runs").glob("*.json"))
     rec = json.loads(path.read_text())
