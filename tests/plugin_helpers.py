@@ -1,8 +1,11 @@
 """Install an example plug-in package for real, into a folder only subprocesses see.
 
 ``pip install --no-deps --no-build-isolation --no-index --target <tmp>``: offline, from a copy,
-so no build files land in the repository. Each subprocess starts with fresh registries, which
-find the plug-in through its entry point; nothing patches a registry.
+so no build files land in the repository. Each process starts with fresh registries, which
+find the plug-in through its entry point; nothing patches a registry. ``python -m evalkit``
+commands run in processes forked from the tests' zygote (:mod:`forked_cli`: torch, timm and Hydra
+imported, no evalkit module), which put ``PYTHONPATH`` on ``sys.path`` where a fresh interpreter
+does; the plug-in's own tests run in a fresh interpreter.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+import forked_cli
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 TIMEOUT_S = 300
@@ -47,7 +52,10 @@ def plugin_env(plugin: dict[str, Path]) -> dict[str, str]:
 
 def run(args: list[str], plugin: dict[str, Path], cwd: Path | None = None) -> subprocess.CompletedProcess:
     """``python <args>`` with the plug-in installed; asserts it succeeded."""
-    proc = subprocess.run([sys.executable, *args], capture_output=True, text=True, env=plugin_env(plugin),
-                          cwd=cwd or plugin["root"], timeout=TIMEOUT_S)
+    if args[:2] == ["-m", "evalkit"]:
+        proc = forked_cli.run(args[2:], cwd=cwd or plugin["root"], env=plugin_env(plugin), timeout=TIMEOUT_S)
+    else:
+        proc = subprocess.run([sys.executable, *args], capture_output=True, text=True, env=plugin_env(plugin),
+                              cwd=cwd or plugin["root"], timeout=TIMEOUT_S)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return proc

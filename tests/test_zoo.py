@@ -34,6 +34,7 @@ ZOO = sorted((n for n in evalkit.list_backbones()
              key=lambda n: (backbone_entry(n).spec.arch, n))
 _ENCODERS: dict[tuple[str, int], dict[str, torch.Tensor]] = {}
 _FILES: dict[tuple, Path] = {}
+_SHA256: dict[Path, str] = {}
 # Same architecture, same MAE-format writer and filter code: the B/16 and L/16 rows of the
 # MAE family check every tensor; the embedding against the reference forward is checked
 # for ToBo (and for every other layout and every ViT-S) only, to keep the suite short.
@@ -245,11 +246,22 @@ def written(name: str, tmp_dir: Path) -> tuple[Path, dict]:
     key = (layout_of(name), spec.arch, name.startswith("rsp"))
     if key not in _FILES:
         for old in [k for k in _FILES if k[1] != spec.arch]:
+            _SHA256.pop(_FILES[old], None)
             _FILES.pop(old).unlink(missing_ok=True)
         d = tmp_dir / "_".join(map(str, key)).replace(" ", "").replace("(", "").replace(")", "").replace(",", "")
         d.mkdir(parents=True, exist_ok=True)
         _FILES[key], _ = write(name, d)
     return _FILES[key], encoder(name)
+
+
+def file_sha256(path: Path) -> str:
+    """The file's sha256, computed here (with hashlib) once per shared file."""
+    if path not in _SHA256:
+        import hashlib
+
+        with open(path, "rb") as f:
+            _SHA256[path] = hashlib.file_digest(f, "sha256").hexdigest()
+    return _SHA256[path]
 
 
 @pytest.fixture(scope="module")
@@ -371,9 +383,7 @@ def test_official_layout_loads_exactly(name, shared_dir):
             assert torch.allclose(got[k], dinov2_pos(v, 16), atol=1e-6)
             continue
         assert torch.equal(got[k], v), k
-    from evalkit.fileio import sha256_file
-
-    assert b.weights.sha256 == sha256_file(path) and b.weights.source == str(path)
+    assert b.weights.sha256 == file_sha256(path) and b.weights.source == str(path)
     x = frames()
     out = b.embed(x)
     assert out.shape == (1, b.embed_dim) and torch.isfinite(out).all()

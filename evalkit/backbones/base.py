@@ -256,3 +256,14 @@ def tensor_sha256(state_dict: dict[str, torch.Tensor]) -> str:
         h.update(str(tuple(t.shape)).encode())
         h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes() if t.numel() else b"")
     return h.hexdigest()
+
+
+def timm_init_kwargs() -> dict[str, str]:
+    """Keywords for a timm ViT built here: ``weight_init="skip"`` under ``torch.device("meta")``.
+
+    A network built on the ``meta`` device (to load a checkpoint into, or to count its size) has no
+    values, so timm's initialisation would only cost time: its truncated normals run through torch's
+    reference decompositions there, ~0.2 s a ViT-L and 8 s for the zoo's listing. Built anywhere else
+    (``weights=random``) the network is initialised as timm initialises it.
+    """
+    return {"weight_init": "skip"} if torch.empty(0).is_meta else {}

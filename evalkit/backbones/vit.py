@@ -11,7 +11,7 @@ from typing import Any
 
 import torch
 
-from evalkit.backbones.base import Backbone, Preprocessing, WeightsInfo, tensor_sha256
+from evalkit.backbones.base import Backbone, Preprocessing, WeightsInfo, tensor_sha256, timm_init_kwargs
 from evalkit.backbones.checkpoint import load_strict, mae_filter, read_checkpoint
 from evalkit.backbones.registry import register_backbone
 from evalkit.backbones.sources import resolve_weights
@@ -66,10 +66,11 @@ def build_vit(arch_key: str, img_size: int | None = None) -> torch.nn.Module:
     if arch_key == "tiny_test":
         from timm.models.vision_transformer import VisionTransformer
 
-        return VisionTransformer(num_classes=0, global_pool="token", **kwargs)
+        return VisionTransformer(num_classes=0, global_pool="token", **kwargs, **timm_init_kwargs())
     import timm  # here, not at the top: listing the backbones (every command's name check) needs no timm
 
-    return timm.create_model(arch, pretrained=False, num_classes=0, global_pool="token", **kwargs)
+    return timm.create_model(arch, pretrained=False, num_classes=0, global_pool="token", **kwargs,
+                             **timm_init_kwargs())
 
 
 def _split_overrides(overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:

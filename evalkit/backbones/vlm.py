@@ -30,7 +30,7 @@ from typing import Any
 
 import torch
 
-from evalkit.backbones.base import Preprocessing
+from evalkit.backbones.base import Preprocessing, timm_init_kwargs
 from evalkit.backbones.sources import PublishedWeights
 from evalkit.backbones.zoo import (
     CLIP_MEAN,
@@ -52,7 +52,8 @@ def build_dinov2_s14(input_size: int) -> torch.nn.Module:
     """timm's ``vit_small_patch14_dinov2`` (layer scale 1e-5 init) at ``input_size``."""
     import timm
 
-    return timm.create_model("vit_small_patch14_dinov2", pretrained=False, num_classes=0, img_size=input_size)
+    return timm.create_model("vit_small_patch14_dinov2", pretrained=False, num_classes=0, img_size=input_size,
+                             **timm_init_kwargs())
 
 
 def dinov2_filter(ckpt: Any, options: dict[str, Any]) -> tuple[StateDict, list[str]]:
@@ -71,7 +72,7 @@ def build_clip_b16(input_size: int) -> torch.nn.Module:
     import timm
 
     net = timm.create_model("vit_base_patch16_clip_quickgelu_224", pretrained=False, num_classes=512,
-                            img_size=input_size)
+                            img_size=input_size, **timm_init_kwargs())
     net.head = torch.nn.Linear(768, 512, bias=False)
     return net
 
@@ -137,7 +138,7 @@ def build_siglip_b16(input_size: int) -> torch.nn.Module:
     import timm
 
     return timm.create_model("vit_base_patch16_siglip_224", pretrained=False, num_classes=0, img_size=input_size,
-                             act_layer="gelu_tanh")
+                             act_layer="gelu_tanh", **timm_init_kwargs())
 
 
 _SIGLIP_LAYER = {"layer_norm1": "norm1", "layer_norm2": "norm2", "mlp.fc1": "mlp.fc1", "mlp.fc2": "mlp.fc2",

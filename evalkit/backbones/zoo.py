@@ -24,7 +24,8 @@ from typing import Any, Callable, Iterable
 
 import torch
 
-from evalkit.backbones.base import IMAGENET_MEAN, IMAGENET_STD, Backbone, Preprocessing, WeightsInfo, tensor_sha256
+from evalkit.backbones.base import (IMAGENET_MEAN, IMAGENET_STD, Backbone, Preprocessing, WeightsInfo, tensor_sha256,
+                                    timm_init_kwargs)
 from evalkit.backbones.checkpoint import drop_keys, load_strict, read_checkpoint, strip_prefixes
 from evalkit.backbones.pos_embed import interpolate_pos_embed, pos_embed_prefix, vit_patch_tokens
 from evalkit.backbones.registry import register_backbone
@@ -356,7 +357,8 @@ def vit_builder(size: str, **changes: Any) -> Callable[[int], torch.nn.Module]:
         from timm.models.vision_transformer import VisionTransformer
 
         kw = {**VIT_SIZES[size], **changes, **more}
-        return VisionTransformer(img_size=input_size, num_classes=0, global_pool="token", qkv_bias=True, **kw)
+        return VisionTransformer(img_size=input_size, num_classes=0, global_pool="token", qkv_bias=True, **kw,
+                                 **timm_init_kwargs())
 
     return build
 
