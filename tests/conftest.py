@@ -86,7 +86,7 @@ def server(tmp_path):
     served = tmp_path / "served"
     served.mkdir()
     srv = ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(QuietHandler, directory=str(served)))
-    thread = threading.Thread(target=srv.serve_forever, daemon=True)
+    thread = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True)  # quick shutdown
     thread.start()
     try:
         yield served, f"http://127.0.0.1:{srv.server_address[1]}"

@@ -86,7 +86,7 @@ def test_disk_full_during_a_download_is_a_write_error_not_unreachable(tmp_path):
     served.mkdir()
     (served / "big.pth").write_bytes(os.urandom(300_000))
     srv = ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(_QuietHandler, directory=str(served)))
-    thread = threading.Thread(target=srv.serve_forever, daemon=True)
+    thread = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.02}, daemon=True)  # quick shutdown
     thread.start()
     try:
         url = f"http://127.0.0.1:{srv.server_address[1]}/big.pth"
