@@ -165,13 +165,10 @@ def _quat_angle(q0: np.ndarray, q1: np.ndarray) -> float:
 
 
 class FrankaKitchenTaskEnv(MujocoTaskEnv):
-    """One kitchen task, deterministic for a reset seed.
-
-    Args:
-        suite: The suite that made it.
-        task: One of :attr:`FrankaKitchenSuite.tasks`.
-        render: Render settings, or ``None`` for an env that cannot render.
-    """
+    """One kitchen task, deterministic for a reset seed: the kitchen model (shared by every env of
+    this process), its desk moved per episode, and the goal vector of ``task``, one of
+    :attr:`FrankaKitchenSuite.tasks` (``render``: settings, or ``None`` for an env that cannot
+    render)."""
 
     def __init__(self, suite: "FrankaKitchenSuite", task: str, render: RenderSettings | None = None):
         self._mujoco = self._setup_mujoco(suite, task, render, _shared_model)

@@ -69,13 +69,9 @@ def quat_xyzw(rot: np.ndarray) -> np.ndarray:
 
 
 class RLBenchTaskEnv(MujocoTaskEnv):
-    """One RLBench task on MuJoCo, deterministic for a reset seed.
-
-    Args:
-        suite: The suite that made it.
-        task: One of :attr:`RLBenchSuite.tasks`.
-        render: Render settings, or ``None`` for an env that cannot render.
-    """
+    """One RLBench task rebuilt on MuJoCo, deterministic for a reset seed: the model of ``task`` (one
+    of :attr:`RLBenchSuite.tasks`) built from its layout, with the arm's pose planner and the task
+    frame drawn per episode (``render``: settings, or ``None`` for an env that cannot render)."""
 
     def __init__(self, suite: "RLBenchSuite", task: str, render: RenderSettings | None = None):
         self._mj = self._setup_mujoco(suite, task, render, lambda: build_model(task))

@@ -27,19 +27,8 @@ from __future__ import annotations
 from typing import Any
 
 from evalkit.backbones.sources import PublishedWeights
-from evalkit.backbones.zoo import (
-    SIZE_TITLES,
-    VIT_ARCH_IDS,
-    StateDict,
-    ZooSpec,
-    ZooViT,
-    clean,
-    imagenet_preprocessing,
-    is_state_dict,
-    register_spec,
-    take_entry,
-    vit_builder,
-)
+from evalkit.backbones.zoo import (SIZE_TITLES, VIT_ARCH_IDS, StateDict, ZooSpec, ZooViT, clean, imagenet_preprocessing,
+                                   is_state_dict, register_spec, take_entry, vit_builder)
 from evalkit.errors import CheckpointError
 
 DINO_WHICH = ("teacher", "student")

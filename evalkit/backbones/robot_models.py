@@ -22,18 +22,8 @@ import torch
 
 from evalkit.backbones.base import IMAGENET_MEAN, IMAGENET_STD, Backbone, Preprocessing
 from evalkit.backbones.sources import PublishedWeights
-from evalkit.backbones.zoo import (
-    VIT_ARCH_IDS,
-    StateDict,
-    ZooSpec,
-    ZooViT,
-    clean,
-    imagenet_preprocessing,
-    mae_style_filter,
-    register_spec,
-    take_entry,
-    vit_builder,
-)
+from evalkit.backbones.zoo import (VIT_ARCH_IDS, StateDict, ZooSpec, ZooViT, clean, imagenet_preprocessing,
+                                   mae_style_filter, register_spec, take_entry, vit_builder)
 
 # ---- R3M ----------------------------------------------------------------------------------
 
