@@ -41,10 +41,16 @@ class ForkedProcess:
         self.returncode: int | None = None
 
     def poll(self) -> int | None:
-        if self.returncode is None and not _alive(self.pid):
-            # The child writes its exit code as its last act; without one it was killed by a signal
-            # (reported as -9, whichever it was).
-            self.returncode = int(self._rc.read_text()) if self._rc.exists() else -9
+        if self.returncode is None:
+            # The child writes its exit code as its last act, then exits; without one it was killed
+            # by a signal (reported as -9, whichever it was).
+            if self._rc.exists():
+                end = time.monotonic() + 5  # os._exit follows at once (a reused pid is not waited on)
+                while _alive(self.pid) and time.monotonic() < end:
+                    time.sleep(0.005)
+                self.returncode = int(self._rc.read_text())
+            elif not _alive(self.pid):
+                self.returncode = int(self._rc.read_text()) if self._rc.exists() else -9
         return self.returncode
 
     def wait(self, timeout: float | None = None) -> int:
@@ -176,7 +182,8 @@ def _child(req: dict, started: int) -> None:
             sys.stdout.flush()
             sys.stderr.flush()
         finally:
-            Path(req["rc"]).write_text(str(code or 0))
+            Path(req["rc"] + ".part").write_text(str(code or 0))
+            os.rename(req["rc"] + ".part", req["rc"])  # whole, or not there
             os._exit(code or 0)
 
 
