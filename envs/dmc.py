@@ -125,6 +125,8 @@ class DMCTaskEnv(TaskEnv):
         self.n_sub_steps = int(self._env._n_sub_steps)
         self._frames = LazyRenderer(self.model, render, f"dmc {task}")
         self._seed: int | None = None
+        self._sensors_stale = False
+        """Whether a step has run since the last forward pass (see :meth:`observation`)."""
 
     @property
     def seed(self) -> int | None:
@@ -147,6 +149,7 @@ class DMCTaskEnv(TaskEnv):
         self._env.task._random = np.random.RandomState(int(seed) % (2**32))
         self._env.reset()
         forward_keeping_warmstart(self.model, self.data)
+        self._sensors_stale = False
         self._seed = int(seed)
 
     @property
@@ -160,6 +163,7 @@ class DMCTaskEnv(TaskEnv):
         for _ in range(ACTION_REPEAT):
             ts = self._env.step(a)
             reward += float(ts.reward or 0.0)
+        self._sensors_stale = True
         return StepResult(reward=reward, success=False)
 
     def proprio(self) -> np.ndarray:
@@ -170,13 +174,16 @@ class DMCTaskEnv(TaskEnv):
         """dm_control's observation of the current state, flattened in its key order (the state
         oracle's input).
 
-        A forward pass (keeping the solver's warm start, so the physics that follows is unchanged)
-        comes first: dm_control's step leaves the acceleration-stage sensors from before its last
-        integration, so right after a step finger_spin's ``touch`` still held the previous
-        state's contacts, and differed from what :meth:`state_observations` reads at the same
-        stored state (3 of 200 steps of a random episode, by up to 1.5).
+        After a step a forward pass (keeping the solver's warm start, so the physics that follows
+        is unchanged) comes first: dm_control's step leaves the acceleration-stage sensors from
+        before its last integration, so right after a step finger_spin's ``touch`` still held the
+        previous state's contacts, and differed from what :meth:`state_observations` reads at the
+        same stored state (3 of 200 steps of a random episode, by up to 1.5). ``reset`` and
+        :meth:`set_state` end with that forward pass already.
         """
-        forward_keeping_warmstart(self.model, self.data)
+        if self._sensors_stale:
+            forward_keeping_warmstart(self.model, self.data)
+            self._sensors_stale = False
         obs = self._env.task.get_observation(self.physics)
         return np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1) for v in obs.values()])
 
@@ -191,7 +198,8 @@ class DMCTaskEnv(TaskEnv):
 
     def set_state(self, state: np.ndarray) -> None:
         """Restore a state from :meth:`get_state` (after ``reset`` with the episode's seed)."""
-        write_state(self.model, self.data, state, f"dmc {self.task}")
+        write_state(self.model, self.data, state, f"dmc {self.task}")  # ends with a forward pass
+        self._sensors_stale = False
 
     # --- rendering -----------------------------------------------------------------------
     def render(self, camera: str) -> np.ndarray:
