@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -97,8 +99,6 @@ def popen(args: list[str], *, cwd: str | os.PathLike, env: dict[str, str],
     """Start ``python -m evalkit *args`` in a new session (as ``start_new_session=True``); its
     stdout, stderr and exit code go to files named after ``outputs`` (default: a new temporary
     folder)."""
-    import tempfile
-
     base = Path(outputs) if outputs is not None else Path(tempfile.mkdtemp(prefix="forked-cli-")) / "cmd"
     out, err, rc = (base.with_name(base.name + ext) for ext in (".stdout", ".stderr", ".rc"))
     rc.unlink(missing_ok=True)
@@ -115,14 +115,12 @@ def popen(args: list[str], *, cwd: str | os.PathLike, env: dict[str, str],
 def run(args: list[str], *, cwd: str | os.PathLike, env: dict[str, str], timeout: float = 600
         ) -> subprocess.CompletedProcess:
     """Like ``subprocess.run([sys.executable, "-m", "evalkit", *args], capture_output=True, text=True)``."""
-    import tempfile
-
     with tempfile.TemporaryDirectory(prefix="forked-cli-") as d:
         proc = popen(args, cwd=cwd, env=env, outputs=Path(d) / "cmd")
         try:
             code = proc.wait(timeout)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, 9)
+            os.killpg(proc.pid, signal.SIGKILL)
             raise
         stdout, stderr = proc.outputs()
     return subprocess.CompletedProcess(["evalkit", *args], code, stdout, stderr)
@@ -135,8 +133,6 @@ def _child(req: dict, started: int) -> None:
     """In the forked process: become ``python -m evalkit <args>`` and never return."""
     import atexit
     import importlib
-    import signal
-    import tempfile
 
     signal.signal(signal.SIGCHLD, signal.SIG_DFL)  # the zygote ignores it to reap its children
     os.setsid()
@@ -175,8 +171,6 @@ def _child(req: dict, started: int) -> None:
         code = 1
     finally:
         try:  # what the interpreter's finalisation does: join threads (and their atexit hooks), then atexit
-            import threading
-
             threading._shutdown()
             atexit._run_exitfuncs()
             sys.stdout.flush()
@@ -189,7 +183,6 @@ def _child(req: dict, started: int) -> None:
 
 def _serve() -> None:
     import importlib
-    import signal
 
     for name in PRELOAD:
         importlib.import_module(name)
