@@ -63,6 +63,18 @@ class ForkedProcess:
             time.sleep(0.02)
         return self.returncode
 
+    def killpg(self, sig: int = signal.SIGKILL) -> bool:
+        """Send ``sig`` to the command's process group, as ``os.killpg(proc.pid, sig)``; False when
+        the command had ended already. (A subprocess that ended stays a zombie until it is waited
+        on, so killpg on it succeeds; a forked command is reaped by the zygote at once.)"""
+        try:
+            os.killpg(self.pid, sig)
+        except ProcessLookupError:
+            if self.poll() is None:
+                raise
+            return False
+        return True
+
     def outputs(self) -> tuple[str, str]:
         """What the command wrote to its standard output and error so far."""
         return self._out.read_text(errors="replace"), self._err.read_text(errors="replace")
@@ -94,6 +106,13 @@ def _zygote() -> subprocess.Popen:
     return _ZYGOTE
 
 
+def start() -> None:
+    """Start this test process's zygote now (a few seconds of imports, once), so that a command
+    timed after it is timed alone."""
+    with _LOCK:
+        _zygote()
+
+
 def popen(args: list[str], *, cwd: str | os.PathLike, env: dict[str, str],
           outputs: str | os.PathLike | None = None) -> ForkedProcess:
     """Start ``python -m evalkit *args`` in a new session (as ``start_new_session=True``); its
@@ -120,7 +139,7 @@ def run(args: list[str], *, cwd: str | os.PathLike, env: dict[str, str], timeout
         try:
             code = proc.wait(timeout)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
+            proc.killpg(signal.SIGKILL)
             raise
         stdout, stderr = proc.outputs()
     return subprocess.CompletedProcess(["evalkit", *args], code, stdout, stderr)

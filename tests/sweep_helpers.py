@@ -42,7 +42,7 @@ def run_evalkit(*args: str, home: Path, cwd: Path, timeout: float = 600, **env: 
 
 
 def start_evalkit(*args: str, home: Path, cwd: Path, **env: str) -> forked_cli.ForkedProcess:
-    """Start ``python -m evalkit <args>`` in a session of its own (``os.killpg(proc.pid, ...)`` stops it
+    """Start ``python -m evalkit <args>`` in a session of its own (``proc.killpg(sig)`` stops it
     and everything it started)."""
     return forked_cli.popen(list(args), cwd=cwd, env=env_for(home, **env))
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -141,3 +142,6 @@ def test_a_forked_command_is_the_command(tmp_path, args):
     forked = forked_cli.run(args, cwd=tmp_path, env=env)
     assert (forked.returncode, forked.stdout, forked.stderr) == (real.returncode, real.stdout, real.stderr)
     assert forked.returncode == (0 if args == ["list"] else 2)
+    ended = forked_cli.popen(args, cwd=tmp_path, env=env)
+    ended.wait(timeout=600)
+    assert ended.killpg(signal.SIGKILL) is False  # signalling a command that ended is no error, as with Popen

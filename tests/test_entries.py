@@ -161,6 +161,7 @@ def _kill_and_rerun(tmp_path: Path, gl_backend: str, iterations: int, seed: int)
         return rec["benchmark_id"], rec["highest"], rec["final"], rec["evaluations"]
 
     ref_home = tmp_path / "ref-home"
+    forked_cli.start()  # the reference is timed without the zygote's own start
     t0 = time.perf_counter()
     out = forked_cli.run(cmd(tmp_path / "ref"), cwd=tmp_path, env={**os.environ, "EVALKIT_HOME": str(ref_home)})
     assert out.returncode == 0, out.stderr[-3000:]
@@ -172,7 +173,7 @@ def _kill_and_rerun(tmp_path: Path, gl_backend: str, iterations: int, seed: int)
         env = {**os.environ, "EVALKIT_HOME": str(home)}
         proc = forked_cli.popen(cmd(res), cwd=tmp_path, env=env)  # a session of its own
         time.sleep(rng.uniform(0.2, 1.0) * duration)  # anywhere: demos, frames, embeddings, training, the record
-        os.killpg(proc.pid, signal.SIGKILL)
+        proc.killpg(signal.SIGKILL)  # False if the run ended first: the rerun must then change nothing
         proc.wait(timeout=60)
         again = forked_cli.run(cmd(res), cwd=tmp_path, env=env)
         assert again.returncode == 0, again.stderr[-3000:]

@@ -115,7 +115,7 @@ def test_a_killed_sweep_worker_is_named_and_the_rerun_completes_its_cell(tmp_pat
         out, err = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+            proc.killpg(signal.SIGKILL)
             proc.wait(timeout=60)
     assert proc.returncode != 0
     assert (f"evalkit: unfinished cell metaworld/button-press-topdown [top_cap2] tiny_test quick seed 1: "

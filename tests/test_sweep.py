@@ -148,12 +148,12 @@ def test_sweep_resumes_after_sigkill(tmp_path, tmp_path_factory, gl_backend):
         while not (running.is_dir() and list(running.glob("*seed1__*.json"))) and time.time() < deadline \
                 and proc.poll() is None:
             time.sleep(0.01)
-        os.killpg(proc.pid, signal.SIGSTOP)
+        proc.killpg(signal.SIGSTOP)
         assert list(running.glob("*seed1__*.json")), "the second cell never started"
-        os.killpg(proc.pid, signal.SIGKILL)  # the sweep dies while it runs the second cell
+        proc.killpg(signal.SIGKILL)  # the sweep dies while it runs the second cell
     finally:
         if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
+            proc.killpg(signal.SIGKILL)
         proc.wait(timeout=60)
     (first,) = records(res)
     first_bytes = first.read_bytes()
