@@ -9,35 +9,39 @@ policy, the protocol and the demos. Only what says when, where and how fast may 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
 
-import evalkit
+import forked_cli
 from sweep_helpers import shared_home
 
 FIXTURE = Path(__file__).parent / "fixtures" / "record_5fa688f_metaworld_tiny_quick.json"
-PROTOCOL = {"name": "quick", "demos": 1, "eval": {"episodes": 2}, "train": {"length": 2, "eval_every": 1,
-                                                                           "eval_offset": 0}}
+ARGS = ("backbone=tiny_test", "suite=metaworld", "task=button-press-topdown", "protocol=quick", "protocol.demos=1",
+        "protocol.eval.episodes=2", "protocol.train.length=2", "protocol.train.eval_every=1",
+        "protocol.train.eval_offset=0", "render.width=64", "render.height=64")
 VARIES = {"created", "git_sha", "seconds", "memory", "config", "embedding_cache", "versions"}
 """When, which commit, how fast, how much memory, where (paths), whether the cache was warm, package versions."""
 
 
 @pytest.mark.sim
-def test_a_record_of_5fa688f_is_written_again_identically(tmp_path, tmp_path_factory, monkeypatch, gl_backend):
-    import torch
-
-    monkeypatch.setenv("EVALKIT_HOME", str(shared_home(tmp_path_factory)))
+def test_a_record_of_5fa688f_is_written_again_identically(tmp_path, tmp_path_factory, gl_backend):
     before = json.loads(FIXTURE.read_text())
-    threads = torch.get_num_threads()
-    torch.set_num_threads(2)  # the fixture's: another thread count sums floats in another order (returns differ ~1e-7)
-    try:
-        (now,) = evalkit.evaluate("tiny_test", "metaworld", task="button-press-topdown", protocol=PROTOCOL,
-                                  render={"width": 64, "height": 64}, results_dir=str(tmp_path), progress=False)
-    finally:
-        torch.set_num_threads(threads)
-    assert Path(now["_path"]).stem.endswith("b133b5dadf")  # the cell hash of the fixture's file name
-    now = json.loads(Path(now["_path"]).read_text())  # as written
+    env = {**os.environ, "EVALKIT_HOME": str(shared_home(tmp_path_factory)),
+           # the fixture's 2 threads: another thread count sums floats in another order (returns differ ~1e-7)
+           "OMP_NUM_THREADS": "2",
+           # The fixture was written on an AVX2 CPU. oneDNN picks its kernels by the CPU's instruction
+           # set, and on an AVX-512 CPU its fp32 kernels sum in another order (returns differ ~1e-9).
+           # Capped at AVX2 it runs the fixture's kernels (bitwise, checked on an AVX-512 CPU with
+           # native bf16), and precision=auto then finds bf16 slow and chooses fp32, as there.
+           "ONEDNN_MAX_CPU_ISA": "AVX2"}
+    out = forked_cli.run(["run", *ARGS, f"render.backend={gl_backend}", f"results_dir={tmp_path}"], cwd=tmp_path,
+                         env=env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    (path,) = (tmp_path / "runs").glob("*.json")
+    assert path.stem.endswith("b133b5dadf"), path.name  # the cell hash of the fixture's file name
+    now = json.loads(path.read_text())  # as written
     assert 100 < now["memory"]["peak_rss_mib"] < 64 * 1024  # the run's peak resident memory is recorded
     assert now["config"]["suite"] == before["config"]["suite"]  # the suite's node, now made from its class
     for key in sorted(set(before) | set(now)):
