@@ -66,9 +66,9 @@ def test_missing_weights_file(tmp_path):
     # points logging at pytest's captured streams, and every later test of the worker then fails.
     out = evalkit("run", *SHRUNK, "backbone=vit_s16", f"backbone.weights={tmp_path}/none.pth",
                   f"results_dir={tmp_path / 'res'}", home=tmp_path, cwd=tmp_path)
-    assert out.returncode != 0
+    assert out.returncode == 2
     assert "weights file not found" in out.stderr and len(out.stderr.strip().splitlines()) == 1
-    assert not records(tmp_path / "res")
+    assert not [p for p in tmp_path.rglob("*") if p.is_file()]  # nothing written: no record, cache or log
 
 
 def test_missing_simulator_extra(tmp_path):
