@@ -168,18 +168,20 @@ def _kill_and_rerun(tmp_path: Path, gl_backend: str, iterations: int, seed: int)
     duration = time.perf_counter() - t0
     reference = metrics(tmp_path / "ref")
     rng = random.Random(seed)
+    landed = 0
     for i in range(iterations):
         home, res = tmp_path / f"home{i}", tmp_path / f"res{i}"
         env = {**os.environ, "EVALKIT_HOME": str(home)}
         proc = forked_cli.popen(cmd(res), cwd=tmp_path, env=env)  # a session of its own
         time.sleep(rng.uniform(0.2, 1.0) * duration)  # anywhere: demos, frames, embeddings, training, the record
-        proc.killpg(signal.SIGKILL)  # False if the run ended first: the rerun must then change nothing
+        landed += proc.killpg(signal.SIGKILL)  # False if the run ended first: the rerun must then change nothing
         proc.wait(timeout=60)
         again = forked_cli.run(cmd(res), cwd=tmp_path, env=env)
         assert again.returncode == 0, again.stderr[-3000:]
         assert metrics(res) == reference, f"kill {i} changed the record"
         leftovers = [p for p in [*home.rglob("*.tmp"), *res.rglob("*.tmp")]]
         assert not leftovers, leftovers  # the killed run's temporary files are cleaned up by the rerun
+    assert landed, "every run ended before its kill: nothing was tested"
 
 
 @pytest.mark.sim
