@@ -196,7 +196,7 @@ def run_probe(spec: Any, settings: ProbeSettings) -> dict[str, Any]:
     from evalkit.fileio import atomic_write_json
     from evalkit.demo_data import demo_embeddings, demo_state_observations
     from evalkit.entries import require_finite
-    from evalkit.records import git_sha, load_record, package_versions
+    from evalkit.records import git_sha, load_record, machine_facts, package_versions
     from evalkit.runner import peak_rss_mib
 
     if spec.demos_path:
@@ -244,6 +244,7 @@ def run_probe(spec: Any, settings: ProbeSettings) -> dict[str, Any]:
         "seconds": {k: round(v, 2) for k, v in times.items()},
         "memory": {"peak_rss_mib": peak_rss_mib()},
         "versions": package_versions(spec.suite.versions()),
+        "machine": machine_facts(),
         "git_sha": git_sha(),
         "config": spec.resolved_config,
     }

@@ -11,6 +11,7 @@ import datetime as _dt
 import json
 import logging
 import math
+import os
 import platform
 import subprocess
 from importlib.metadata import PackageNotFoundError, version
@@ -35,6 +36,37 @@ def package_versions(extra: dict[str, str] | None = None) -> dict[str, str]:
             out[name] = "not installed"
     out.update(extra or {})
     return out
+
+
+def machine_facts(device: str = "cpu") -> dict[str, Any]:
+    """What a record's numbers depend on beyond its settings and versions.
+
+    oneDNN chooses its CPU kernels by the instruction set (``cpu_capability``, capped by
+    ``ONEDNN_MAX_CPU_ISA`` when that is set), and sums in another order on another one; the
+    thread count changes the order too. Same settings, versions and these facts: the same
+    numbers, bit for bit.
+    """
+    import torch
+
+    out: dict[str, Any] = {"cpu": _cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+                           "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+                           "torch_threads": torch.get_num_threads(), "device": device}
+    if os.environ.get("ONEDNN_MAX_CPU_ISA"):
+        out["onednn_max_cpu_isa"] = os.environ["ONEDNN_MAX_CPU_ISA"]
+    if device.startswith("cuda") and torch.cuda.is_available():
+        out["gpu"] = torch.cuda.get_device_name(torch.device(device))
+    return out
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def _git_commit(root: Path) -> tuple[str, bool] | None:

@@ -26,7 +26,7 @@ from evalkit.envs.base import Suite
 from evalkit.errors import EvalkitError
 from evalkit.rollout import Evaluator
 from evalkit.policies.bc import BCPolicy, BCPolicyConfig
-from evalkit.records import git_sha, package_versions, record_path, summarise, write_record
+from evalkit.records import git_sha, machine_facts, package_versions, record_path, summarise, write_record
 from evalkit.render import RenderSettings, gl_backend
 from evalkit.train import train_bc
 
@@ -313,6 +313,7 @@ def build_record(spec: CellSpec, data: TrainingData, run: TrainedRun, times: dic
         "seconds": {**{k: round(v, 2) for k, v in times.items()}, "rollout_breakdown": run.rollout_times},
         "memory": memory_figures(_most_workers(spec, run)),  # peak resident memory so far
         "versions": package_versions(suite.versions()),
+        "machine": machine_facts(spec.device),  # what the floats' last bits depend on: CPU, threads, device
         "git_sha": git_sha(),
         "config": spec.resolved_config,
     }

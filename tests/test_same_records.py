@@ -21,8 +21,9 @@ FIXTURE = Path(__file__).parent / "fixtures" / "record_5fa688f_metaworld_tiny_qu
 ARGS = ("backbone=tiny_test", "suite=metaworld", "task=button-press-topdown", "protocol=quick", "protocol.demos=1",
         "protocol.eval.episodes=2", "protocol.train.length=2", "protocol.train.eval_every=1",
         "protocol.train.eval_offset=0", "render.width=64", "render.height=64")
-VARIES = {"created", "git_sha", "seconds", "memory", "config", "embedding_cache", "versions"}
-"""When, which commit, how fast, how much memory, where (paths), whether the cache was warm, package versions."""
+VARIES = {"created", "git_sha", "seconds", "memory", "config", "embedding_cache", "versions", "machine"}
+"""When, which commit, how fast, how much memory, where (paths), whether the cache was warm, package versions,
+which CPU and how many threads (the fixture's are replayed: see below)."""
 
 
 @pytest.mark.sim
@@ -42,6 +43,7 @@ def test_a_record_of_5fa688f_is_written_again_identically(tmp_path, tmp_path_fac
     (path,) = (tmp_path / "runs").glob("*.json")
     assert path.stem.endswith("b133b5dadf"), path.name  # the cell hash of the fixture's file name
     now = json.loads(path.read_text())  # as written
+    assert now["machine"]["torch_threads"] == 2 and now["machine"]["onednn_max_cpu_isa"] == "AVX2", now["machine"]
     assert 100 < now["memory"]["peak_rss_mib"] < 64 * 1024  # the run's peak resident memory is recorded
     assert now["config"]["suite"] == before["config"]["suite"]  # the suite's node, now made from its class
     for key in sorted(set(before) | set(now)):
