@@ -335,6 +335,8 @@ def test_pen_planner_name_embeds_config() -> None:
     names = {default.name, v1_budget.name, one_round.name}
     assert len(names) == 3 and all(n.startswith("adroit-pen-mpc-v2") for n in names)
     assert PenPlannerExpert(PenPlannerConfig(iterations=1)).name == one_round.name
+    assert PenPlannerExpert(PenPlannerConfig(action_rate_weight=0.0)).name == "adroit-pen-mpc-v2"  # the default
+    assert PenPlannerExpert(PenPlannerConfig(action_rate_weight=0.2)).name not in names | {"adroit-pen-mpc-v2"}
 
 
 # --- CortexBench demo pickles ----------------------------------------------------------------

@@ -227,6 +227,12 @@ class PenPlannerConfig:
             and the pen's squared translational velocity.
         margin, margin_weight: Extra squared-distance cost beyond ``margin``.
         bonus_weight: Weight of mj_envs' near-goal reward bonuses (10 and 50).
+        action_rate_weight: Weight of the squared change between consecutive actions of a
+            plan, the first one measured from the action executed last (0: none, the
+            default). Tried at 0.2 for smoother demos: per-step action change 0.11 (0.28
+            without), lag-1 autocorrelation 0.91 (0.76), 10% of entries at the bounds (18%);
+            but the expert succeeded on 60 of the first 95 demo seeds (20 of seeds 0-29,
+            against 27 without): the cost holds back the large rotations.
         hold_candidate: Sample 1 holds the hand at its current joint angles.
         drop_penalty, drop_height: Per-step cost while the pen is below ``drop_height``.
         nthread: Threads of ``mujoco.rollout``.
@@ -244,6 +250,7 @@ class PenPlannerConfig:
     margin: float = 0.04
     margin_weight: float = 0.0
     bonus_weight: float = 1.0
+    action_rate_weight: float = 0.0
     hold_candidate: bool = True
     drop_penalty: float = 50.0
     drop_height: float = 0.075
@@ -281,6 +288,7 @@ class PenPlannerExpert:
         c = self.config
         m = env.model
         self._plan = np.tile(np.clip((env.data.qpos[:m.nu] - env.act_mid) / env.act_rng, -1, 1), (c.horizon, 1))
+        self._last = self._plan[0].copy()  # the action "executed" before the first: the hold pose
         seed = getattr(env, "_seed", None)
         self._rng = np.random.default_rng([c.seed, 0 if seed is None else int(seed) & 0xFFFFFFFF])
         if self._roll is None:
@@ -354,9 +362,14 @@ class PenPlannerExpert:
             ctrl = env.act_mid + cand * env.act_rng
             ctrl = np.repeat(ctrl, FRAME_SKIP, axis=1)
             states, _ = self._roll.rollout(m, self._datas, self._state[None], ctrl)
-            best = int(np.argmin(self._cost(states, m)))
+            cost = self._cost(states, m)
+            if c.action_rate_weight:
+                steps = np.diff(cand, axis=1, prepend=np.broadcast_to(self._last, cand[:, :1].shape))
+                cost = cost + c.action_rate_weight * np.sum(steps ** 2, axis=(1, 2))
+            best = int(np.argmin(cost))
             self._plan = cand[best]
         action = self._plan[0].copy()
+        self._last = action
         self._plan = np.concatenate([self._plan[1:], self._plan[-1:]])
         return action.astype(np.float32)
 
