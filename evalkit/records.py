@@ -48,9 +48,10 @@ def machine_facts(device: str = "cpu") -> dict[str, Any]:
     """
     import torch
 
+    from evalkit.workers import usable_cores  # here: evalkit.workers sits above the records
+
     out: dict[str, Any] = {"cpu": _cpu_model(), "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-                           "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
-                           "torch_threads": torch.get_num_threads(), "device": device}
+                           "cores": usable_cores(), "torch_threads": torch.get_num_threads(), "device": device}
     if os.environ.get("ONEDNN_MAX_CPU_ISA"):
         out["onednn_max_cpu_isa"] = os.environ["ONEDNN_MAX_CPU_ISA"]
     if device.startswith("cuda") and torch.cuda.is_available():
