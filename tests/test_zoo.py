@@ -7,7 +7,7 @@ part of the encoder, the extra top-level entries such as ``optimizer``, ``epoch`
 tensor arrived unchanged, and that ``embed`` equals a reference forward of the same
 architecture with the same tensors. CLIP and SigLIP are checked against forwards written
 here from their official key layouts (not through timm). Networks of one architecture
-share their random tensors, so ViT-L is generated once.
+share their random tensors (:func:`encoder`), so ViT-L is generated once.
 """
 
 from __future__ import annotations
@@ -54,19 +54,33 @@ def layout_of(name: str) -> str:
 
 
 def encoder(name: str) -> dict[str, torch.Tensor]:
-    """Random encoder tensors (timm names) for the backbone's architecture at its native size."""
+    """Random encoder tensors (timm names) for the backbone's architecture at its native size.
+
+    The matrices and convolution kernels are views into one random vector, each at its own
+    offset (a multiple of a prime, so no two tensors of one shape hold the same values and a key
+    loaded into another key's place is seen); the 1-D and integer tensors have storages of their
+    own. ``torch.save`` writes a shared storage once, so a ViT-L file is ~30 MB instead of 1.2 GB
+    and the registry reads and hashes it in milliseconds: the keys, shapes, layouts and filters
+    under test are those of the real checkpoints."""
     spec = spec_of(name)
     size = spec.native_size or spec.preprocessing.input_size
     key = (spec.arch, size)
     if key not in _ENCODERS:
-        _ENCODERS.clear()  # keep one architecture in memory at a time (ViT-L is 1.2 GB)
+        _ENCODERS.clear()
         g = torch.Generator().manual_seed(zlib.crc32(repr(key).encode()))
         with torch.device("meta"):
             net = spec.build(size)
+        shapes = net.state_dict()
+        stride = 7919
+        offset = {k: stride * i for i, k in enumerate(k for k, v in shapes.items()
+                                                      if v.dtype.is_floating_point and v.ndim >= 2)}
+        pool = 0.02 * torch.randn(max(shapes[k].numel() for k in offset) + stride * len(offset), generator=g)
         enc = {}
-        for k, v in net.state_dict().items():
+        for k, v in shapes.items():
             if v.dtype == torch.int64:
                 enc[k] = torch.randint(0, 1000, v.shape, generator=g)
+            elif k in offset:
+                enc[k] = pool[offset[k]:offset[k] + v.numel()].view(v.shape)
             elif k.endswith("running_var"):
                 enc[k] = torch.rand(v.shape, generator=g) + 0.5
             elif v.ndim == 1 and (k.endswith("weight") or "norm" in k):
@@ -185,7 +199,7 @@ def write_clip(name: str, enc: dict, path: Path) -> Path:
                "transformer.resblocks.0.attn.in_proj_weight": rnd(192, 64), "ln_final.weight": rnd(64),
                "text_projection": rnd(64, 512), "logit_scale": torch.tensor(4.6052)})
     path = path.with_name("open_clip_model.safetensors")
-    save_file({k: v.contiguous() for k, v in sd.items()}, str(path))
+    save_file({k: v.clone() for k, v in sd.items()}, str(path))  # a storage each, as safetensors requires
     return path
 
 
@@ -225,7 +239,7 @@ def write_siglip(name: str, enc: dict, path: Path) -> Path:
                "text_model.final_layer_norm.weight": rnd(64), "text_model.head.weight": rnd(768, 64),
                "logit_scale": rnd(1), "logit_bias": rnd(1)})
     path = path.with_name("model.safetensors")
-    save_file({k: v.contiguous() for k, v in sd.items()}, str(path))
+    save_file({k: v.clone() for k, v in sd.items()}, str(path))  # a storage each, as safetensors requires
     return path
 
 
