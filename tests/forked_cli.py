@@ -20,8 +20,10 @@ installed as a user installs it, and one plain run (``test_entries``) start real
 
 from __future__ import annotations
 
+import atexit
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -117,8 +119,12 @@ def popen(args: list[str], *, cwd: str | os.PathLike, env: dict[str, str],
           outputs: str | os.PathLike | None = None) -> ForkedProcess:
     """Start ``python -m evalkit *args`` in a new session (as ``start_new_session=True``); its
     stdout, stderr and exit code go to files named after ``outputs`` (default: a new temporary
-    folder)."""
-    base = Path(outputs) if outputs is not None else Path(tempfile.mkdtemp(prefix="forked-cli-")) / "cmd"
+    folder, removed when the test process exits)."""
+    if outputs is None:
+        folder = tempfile.mkdtemp(prefix="forked-cli-")
+        atexit.register(shutil.rmtree, folder, ignore_errors=True)  # read until the test ends; then gone
+        outputs = Path(folder) / "cmd"
+    base = Path(outputs)
     out, err, rc = (base.with_name(base.name + ext) for ext in (".stdout", ".stderr", ".rc"))
     rc.unlink(missing_ok=True)
     request = {"args": [str(a) for a in args], "cwd": str(cwd), "env": dict(env), "stdout": str(out),
@@ -150,7 +156,6 @@ def run(args: list[str], *, cwd: str | os.PathLike, env: dict[str, str], timeout
 
 def _child(req: dict, started: int) -> None:
     """In the forked process: become ``python -m evalkit <args>`` and never return."""
-    import atexit
     import importlib
 
     signal.signal(signal.SIGCHLD, signal.SIG_DFL)  # the zygote ignores it to reap its children
