@@ -118,8 +118,8 @@ def gl_backend() -> str:
 def check_gl(settings: RenderSettings) -> None:
     """Render one frame of a tiny scene; raise a one-line, actionable error if that fails.
 
-    A failed GL context leaves half-built objects whose finalisers print tracebacks; they
-    are collected here with those messages silenced, so the user sees one line.
+    A failed GL context leaves half-built objects whose finalisers print tracebacks; after a
+    failure they are collected here with those messages silenced, so the user sees one line.
     """
     configure_gl(settings.backend)
     preload_llvm_users()
@@ -146,7 +146,8 @@ def check_gl(settings: RenderSettings) -> None:
             except Exception as exc:  # any GL failure: missing library, no device, no display
                 text = str(exc).strip()
                 failure = text.splitlines()[0] if text else type(exc).__name__
-            gc.collect()
+            if failure is not None:
+                gc.collect()  # (0.3 s in a process that has imported torch: only when there is debris)
     finally:
         sys.unraisablehook = hook
     if failure is not None:
