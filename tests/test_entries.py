@@ -173,7 +173,9 @@ def _kill_and_rerun(tmp_path: Path, gl_backend: str, iterations: int, seed: int)
         home, res = tmp_path / f"home{i}", tmp_path / f"res{i}"
         env = {**os.environ, "EVALKIT_HOME": str(home)}
         proc = forked_cli.popen(cmd(res), cwd=tmp_path, env=env)  # a session of its own
-        time.sleep(rng.uniform(0.2, 1.0) * duration)  # anywhere: demos, frames, embeddings, training, the record
+        # Kill i falls in the i-th of `iterations` equal parts of 10%-100% of the reference's duration:
+        # anywhere (demos, frames, embeddings, training, the record), and early kills land for sure.
+        time.sleep(rng.uniform(0.1 + 0.9 * i / iterations, 0.1 + 0.9 * (i + 1) / iterations) * duration)
         landed += proc.killpg(signal.SIGKILL)  # False if the run ended first: the rerun must then change nothing
         proc.wait(timeout=60)
         again = forked_cli.run(cmd(res), cwd=tmp_path, env=env)
