@@ -229,10 +229,8 @@ class PenPlannerConfig:
         bonus_weight: Weight of mj_envs' near-goal reward bonuses (10 and 50).
         action_rate_weight: Weight of the squared change between consecutive actions of a
             plan, the first one measured from the action executed last (0: none, the
-            default). Tried at 0.2 for smoother demos: per-step action change 0.11 (0.28
-            without), lag-1 autocorrelation 0.91 (0.76), 10% of entries at the bounds (18%);
-            but the expert succeeded on 60 of the first 95 demo seeds (20 of seeds 0-29,
-            against 27 without): the cost holds back the large rotations.
+            default). Larger values give smoother actions and hold back the large rotations
+            (the README has the figures measured at 0.2).
         hold_candidate: Sample 1 holds the hand at its current joint angles.
         drop_penalty, drop_height: Per-step cost while the pen is below ``drop_height``.
         nthread: Threads of ``mujoco.rollout``.
