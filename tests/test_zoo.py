@@ -66,7 +66,7 @@ def encoder(name: str) -> dict[str, torch.Tensor]:
     size = spec.native_size or spec.preprocessing.input_size
     key = (spec.arch, size)
     if key not in _ENCODERS:
-        _ENCODERS.clear()
+        _ENCODERS.clear()  # one architecture in memory at a time
         g = torch.Generator().manual_seed(zlib.crc32(repr(key).encode()))
         with torch.device("meta"):
             net = spec.build(size)
