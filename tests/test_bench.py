@@ -116,6 +116,30 @@ def test_precision_auto_is_resolved_by_a_probe_and_recorded():
         create_backbone("tiny_test", weights="random", precision="fp16")
 
 
+def test_precision_probe_keeps_each_precisions_best_of_interleaved_trials(monkeypatch):
+    """Load from another process slows some trials down: it must not flip the choice (CI saw 2.2x read as 1.07x)."""
+    import torch
+
+    from evalkit.backbones import precision
+
+    seen = []
+
+    def trial(x, w, sync):  # the real GEMM runs above; here, a load lands on the first rounds' bf16 trials
+        seen.append(x.dtype)
+        if x.dtype == torch.float32:
+            return 80.0
+        return 60.0 if len(seen) <= 6 else 180.0
+
+    monkeypatch.setattr(precision, "_trial", trial)
+    rates = precision._time_gemms(torch.device("cpu"))
+    assert seen[:4] == [torch.float32, torch.bfloat16] * 2  # alternating, so a load hits both alike
+    assert len(seen) == 2 * precision._PROBE_TRIALS and rates == {"fp32": 80.0, "bf16": 180.0}
+    precision._probe.cache_clear()
+    try:
+        assert precision.resolve_precision("auto", "cpu")[0] == "bf16"
+    finally:
+        precision._probe.cache_clear()  # the real probe again for later tests in this process
+
 @pytest.mark.parametrize("args, words", [
     (["nope"], "unknown benchmark 'nope'"),
     (["render", "suite=trifinger"], "unknown MuJoCo-rendered suite 'trifinger'"),

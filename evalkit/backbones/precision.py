@@ -3,7 +3,8 @@
 bf16 autocast is fast on CUDA and on CPUs with native bf16 (AMX, AVX512-BF16). On a CPU
 with AVX2 only, PyTorch emulates it and a ViT runs several times *slower* than in fp32.
 :func:`resolve_precision` times one GEMM of a ViT-S/16 block's shape in both precisions on
-the device (well under a second) and picks bf16 only where it is clearly faster. The probe's
+the device (about 0.1 s, best of interleaved trials, so that load from other processes does
+not sway it) and picks bf16 only where it is clearly faster. The probe's
 figures go into the run record, and the chosen precision into the cache key and the
 benchmark id, so a record always says what was used.
 """
@@ -23,30 +24,58 @@ REQUESTABLE = (*PRECISIONS, "auto")
 BF16_MARGIN = 1.2
 # the probe's GEMM: one image's tokens (197 for ViT-S/16 at 224) through a 384 -> 1536 MLP layer
 _PROBE_SHAPE = (197, 384, 1536)
-_PROBE_SECONDS = 0.05  # time spent per precision, at most about this (plus one call)
+# The two precisions are timed in alternating short trials and each keeps its best trial. Another
+# process on the same cores only ever slows a trial down, so the best of several interleaved trials
+# is near the unloaded rate of both: one 50 ms timing per precision flipped the choice (2.2x -> 1.07x)
+# when the other core's work landed in the bf16 half.
+_PROBE_TRIALS = 8
+_TRIAL_SECONDS = 0.006  # per trial and precision, at least one call: ~0.1 s in all
+# Where one call takes long (emulated bf16 on an AVX2 CPU: ~0.2 s, and ~100x slower than fp32),
+# the rounds stop after this long, and after at least two of them.
+_PROBE_BUDGET_S = 0.5
 
 
-def _time_gemm(dtype: torch.dtype, device: torch.device) -> float:
-    """GFLOP/s of ``x @ w`` at :data:`_PROBE_SHAPE` in ``dtype`` on ``device``."""
+def _operands(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
     m, k, n = _PROBE_SHAPE
     gen = torch.Generator().manual_seed(0)
     x = torch.randn(m, k, generator=gen).to(device=device, dtype=dtype)
     # stored [n, k] and read transposed, as nn.Linear's weight: the layout a ViT's GEMMs run in (on an
     # AVX2 CPU, bf16 with a [k, n] operand takes a path ~8x slower than this one)
     w = torch.randn(n, k, generator=gen).to(device=device, dtype=dtype).t()
-    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
-    with torch.inference_mode():
-        x @ w  # warm-up: kernel selection and allocation
+    return x, w
+
+
+def _trial(x: torch.Tensor, w: torch.Tensor, sync: Any) -> float:
+    """GFLOP/s of ``x @ w`` over calls for about :data:`_TRIAL_SECONDS` (at least one call)."""
+    m, k = x.shape
+    n = w.shape[1]
+    calls, t0 = 0, time.perf_counter()
+    while True:
+        x @ w
         sync()
-        calls, t0 = 0, time.perf_counter()
-        while True:
-            x @ w
-            sync()
-            calls += 1
-            elapsed = time.perf_counter() - t0
-            if elapsed >= _PROBE_SECONDS:
+        calls += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= _TRIAL_SECONDS:
+            return 2 * m * k * n * calls / elapsed / 1e9
+
+
+def _time_gemms(device: torch.device) -> dict[str, float]:
+    """Best GFLOP/s of the probe GEMM per precision, from interleaved trials on ``device``."""
+    dtypes = {"fp32": torch.float32, "bf16": torch.bfloat16}
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    best = dict.fromkeys(dtypes, 0.0)
+    with torch.inference_mode():
+        operands = {name: _operands(dt, device) for name, dt in dtypes.items()}
+        for x, w in operands.values():
+            x @ w  # warm-up: kernel selection and allocation
+        sync()
+        t0 = time.perf_counter()
+        for round_ in range(_PROBE_TRIALS):
+            for name, (x, w) in operands.items():
+                best[name] = max(best[name], _trial(x, w, sync))
+            if round_ >= 1 and time.perf_counter() - t0 > _PROBE_BUDGET_S:
                 break
-    return 2 * m * k * n * calls / elapsed / 1e9
+    return best
 
 
 @functools.lru_cache(maxsize=None)
@@ -55,8 +84,8 @@ def _probe(device: str) -> dict[str, Any]:
     if dev.type == "cuda" and not torch.cuda.is_bf16_supported():
         return {"device": device, "fp32_gflops": None, "bf16_gflops": None, "chosen": "fp32",
                 "reason": "this CUDA device does not support bf16"}
-    fp32 = _time_gemm(torch.float32, dev)
-    bf16 = _time_gemm(torch.bfloat16, dev)
+    rates = _time_gemms(dev)
+    fp32, bf16 = rates["fp32"], rates["bf16"]
     chosen = "bf16" if bf16 >= BF16_MARGIN * fp32 else "fp32"
     cpu = f", CPU capability {torch.backends.cpu.get_cpu_capability()}" if dev.type == "cpu" else ""
     reason = (f"bf16 GEMM {bf16:.1f} GFLOP/s vs fp32 {fp32:.1f} ({bf16 / fp32:.2f}x; bf16 needs "
