@@ -78,22 +78,10 @@ def test_missing_plugin_names_the_extra():
 
 @pytest.mark.sim
 @needs_joblib
-def test_local_process_pool_runs_a_sweep(tmp_path, tmp_path_factory, gl_backend):
-    home = shared_home(tmp_path_factory)
-    res = tmp_path / "res"
-    out = run_evalkit("run", "-m", "launcher=joblib", "launcher.n_jobs=2", "launcher.torch_threads=1", *SHRUNK,
-                      "seed=0,1", f"results_dir={res}", home=home, cwd=tmp_path)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "Joblib" in out.stdout + out.stderr
-    recs = [load(p) for p in records(res)]
-    assert sorted(r["cell"]["seed"] for r in recs) == [0, 1]
-    assert {r["config"]["launcher"]["name"] for r in recs} == {"joblib"}
-    assert not list(res.rglob("*.tmp")) and not list(home.rglob("*.tmp"))
-
-
-@pytest.mark.sim
-@needs_joblib
-def test_a_killed_sweep_worker_is_named_and_the_rerun_completes_its_cell(tmp_path, tmp_path_factory, gl_backend):
+def test_local_process_pool_runs_a_sweep_names_a_killed_worker_and_the_rerun_completes_its_cell(
+        tmp_path, tmp_path_factory, gl_backend):
+    """A two-cell sweep in joblib's process pool: the worker running seed 1 is killed inside its cell;
+    the dead one is named, and the same command runs the sweep to completion in the pool."""
     home = shared_home(tmp_path_factory)
     res = tmp_path / "res"
     args = ["run", "-m", "launcher=joblib", "launcher.n_jobs=2", "launcher.torch_threads=1", *SHRUNK,
@@ -121,11 +109,18 @@ def test_a_killed_sweep_worker_is_named_and_the_rerun_completes_its_cell(tmp_pat
     assert (f"evalkit: unfinished cell metaworld/button-press-topdown [top_cap2] tiny_test quick seed 1: "
             f"its worker (pid {victim}) died") in err, err[-3000:]
     assert "run the same command again to complete them" in err
-    assert 1 not in [load(p)["cell"]["seed"] for p in records(res)]
+    assert 1 not in [load(p)["cell"]["seed"] for p in records(res)]  # (loky stops the pool's other job too)
 
     again = run_evalkit(*args, home=home, cwd=tmp_path)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert sorted(load(p)["cell"]["seed"] for p in records(res)) == [0, 1]
+    assert "Joblib" in again.stdout + again.stderr
+    recs = [load(p) for p in records(res)]
+    assert sorted(r["cell"]["seed"] for r in recs) == [0, 1]
+    assert {r["config"]["launcher"]["name"] for r in recs} == {"joblib"}
+    # one benchmark: a cell's id holds its precision, so a probe reading otherwise in the rerun would
+    # make a new cell and leave the killed one's marker (the flake this test had before the probe's fix)
+    assert len({r["benchmark_id"] for r in recs}) == 1
+    assert not list(res.rglob("*.tmp")) and not list(home.rglob("*.tmp"))
     assert not list(running.glob("*.json"))  # every cell finished: no marker left
     assert "unfinished cell" not in again.stderr
 
