@@ -124,7 +124,7 @@ def test_precision_probe_keeps_each_precisions_best_of_interleaved_trials(monkey
 
     seen = []
 
-    def trial(x, w, sync):  # the real GEMM runs above; here, a load lands on the first rounds' bf16 trials
+    def trial(x, w, sync, clock):  # the real GEMM runs above; here, a load lands on the first rounds' bf16 trials
         seen.append(x.dtype)
         if x.dtype == torch.float32:
             return 80.0

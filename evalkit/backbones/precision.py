@@ -3,10 +3,10 @@
 bf16 autocast is fast on CUDA and on CPUs with native bf16 (AMX, AVX512-BF16). On a CPU
 with AVX2 only, PyTorch emulates it and a ViT runs several times *slower* than in fp32.
 :func:`resolve_precision` times one GEMM of a ViT-S/16 block's shape in both precisions on
-the device (about 0.1 s, best of interleaved trials, so that load from other processes does
-not sway it) and picks bf16 only where it is clearly faster. The probe's
-figures go into the run record, and the chosen precision into the cache key and the
-benchmark id, so a record always says what was used.
+the device (about 0.15 s: the best of interleaved trials, on a CPU on one thread timed by its CPU
+time, so that load from other processes does not sway it) and picks bf16 only where it is
+clearly faster. The probe's figures go into the run record, and the chosen precision into the
+cache key, the cell's record name and the benchmark id, so a record always says what was used.
 """
 
 from __future__ import annotations
@@ -27,7 +27,8 @@ _PROBE_SHAPE = (197, 384, 1536)
 # The two precisions are timed in alternating short trials and each keeps its best trial. Another
 # process on the same cores only ever slows a trial down, so the best of several interleaved trials
 # is near the unloaded rate of both: one 50 ms timing per precision flipped the choice (2.2x -> 1.07x)
-# when the other core's work landed in the bf16 half.
+# when the other core's work landed in the bf16 half. On a CPU the trials are timed in this thread's
+# CPU time (see _time_gemms).
 _PROBE_TRIALS = 8
 _TRIAL_SECONDS = 0.006  # per trial and precision, at least one call: ~0.1 s in all
 # Where one call takes long (emulated bf16 on an AVX2 CPU: ~0.2 s, and ~100x slower than fp32),
@@ -45,36 +46,51 @@ def _operands(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, t
     return x, w
 
 
-def _trial(x: torch.Tensor, w: torch.Tensor, sync: Any) -> float:
-    """GFLOP/s of ``x @ w`` over calls for about :data:`_TRIAL_SECONDS` (at least one call)."""
+def _trial(x: torch.Tensor, w: torch.Tensor, sync: Any, clock: Any) -> float:
+    """GFLOP/s of ``x @ w`` over calls for about :data:`_TRIAL_SECONDS` of ``clock`` (at least one call)."""
     m, k = x.shape
     n = w.shape[1]
-    calls, t0 = 0, time.perf_counter()
+    calls, t0 = 0, clock()
     while True:
         x @ w
         sync()
         calls += 1
-        elapsed = time.perf_counter() - t0
+        elapsed = clock() - t0
         if elapsed >= _TRIAL_SECONDS:
             return 2 * m * k * n * calls / elapsed / 1e9
 
 
 def _time_gemms(device: torch.device) -> dict[str, float]:
-    """Best GFLOP/s of the probe GEMM per precision, from interleaved trials on ``device``."""
+    """Best GFLOP/s of the probe GEMM per precision, from interleaved trials on ``device``.
+
+    On a CPU the GEMMs run on this thread alone and are timed by its CPU time
+    (``time.thread_time``), which time spent waiting for a core does not enter: on 2 cores shared
+    with 3 other busy processes the wall-clock rates swayed so far that the choice flipped. The
+    ratio of the two precisions per core is what the choice needs. On CUDA, wall time.
+    """
     dtypes = {"fp32": torch.float32, "bf16": torch.bfloat16}
-    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    on_cpu = device.type == "cpu"
+    sync = (lambda: None) if on_cpu else torch.cuda.synchronize
+    clock = time.thread_time if on_cpu else time.perf_counter
     best = dict.fromkeys(dtypes, 0.0)
-    with torch.inference_mode():
-        operands = {name: _operands(dt, device) for name, dt in dtypes.items()}
-        for x, w in operands.values():
-            x @ w  # warm-up: kernel selection and allocation
-        sync()
-        t0 = time.perf_counter()
-        for round_ in range(_PROBE_TRIALS):
-            for name, (x, w) in operands.items():
-                best[name] = max(best[name], _trial(x, w, sync))
-            if round_ >= 1 and time.perf_counter() - t0 > _PROBE_BUDGET_S:
-                break
+    threads = torch.get_num_threads()
+    if on_cpu:
+        torch.set_num_threads(1)
+    try:
+        with torch.inference_mode():
+            operands = {name: _operands(dt, device) for name, dt in dtypes.items()}
+            for x, w in operands.values():
+                x @ w  # warm-up: kernel selection and allocation
+            sync()
+            t0 = time.perf_counter()
+            for round_ in range(_PROBE_TRIALS):
+                for name, (x, w) in operands.items():
+                    best[name] = max(best[name], _trial(x, w, sync, clock))
+                if round_ >= 1 and time.perf_counter() - t0 > _PROBE_BUDGET_S:
+                    break
+    finally:
+        if on_cpu:
+            torch.set_num_threads(threads)
     return best
 
 
