@@ -104,7 +104,8 @@ def _probe(device: str) -> dict[str, Any]:
     fp32, bf16 = rates["fp32"], rates["bf16"]
     chosen = "bf16" if bf16 >= BF16_MARGIN * fp32 else "fp32"
     cpu = f", CPU capability {torch.backends.cpu.get_cpu_capability()}" if dev.type == "cpu" else ""
-    reason = (f"bf16 GEMM {bf16:.1f} GFLOP/s vs fp32 {fp32:.1f} ({bf16 / fp32:.2f}x; bf16 needs "
+    where = " on one thread" if dev.type == "cpu" else ""
+    reason = (f"bf16 GEMM {bf16:.1f} GFLOP/s vs fp32 {fp32:.1f}{where} ({bf16 / fp32:.2f}x; bf16 needs "
               f">= {BF16_MARGIN}x){cpu}")
     return {"device": device, "fp32_gflops": round(fp32, 2), "bf16_gflops": round(bf16, 2), "chosen": chosen,
             "reason": reason}
