@@ -117,7 +117,9 @@ def test_precision_auto_is_resolved_by_a_probe_and_recorded():
 
 
 def test_precision_probe_keeps_each_precisions_best_of_interleaved_trials(monkeypatch):
-    """Load from another process slows some trials down: it must not flip the choice (one loaded 50 ms probe read 2.2x as 1.07x)."""
+    """Load from another process slows some trials down: it must not flip the choice.
+
+    (One 50 ms wall-clock probe under load read bf16's 2.2x as 1.07x.)"""
     import torch
 
     from evalkit.backbones import precision
