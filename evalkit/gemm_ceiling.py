@@ -19,6 +19,8 @@ from typing import Any
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
+from evalkit.backbones.precision import DTYPES
+
 MIN_SECONDS = 0.05
 """Each distinct shape is timed over at least this long (or one call, if a call takes longer)."""
 SLICE_SECONDS = 0.3
@@ -170,7 +172,7 @@ class Ceiling:
 
 def ceiling(calls: list[Gemm], images: int, precision: str, device: str | torch.device = "cpu") -> Ceiling:
     """Time every distinct shape of ``calls`` in ``precision`` (``fp32``/``bf16``) and add them up."""
-    dtype = {"fp32": torch.float32, "bf16": torch.bfloat16}[precision]
+    dtype = DTYPES[precision]
     dev = torch.device(device)
     counts = Counter(calls)
     seconds, sliced = 0.0, 0

@@ -142,6 +142,7 @@ def test_precision_probe_keeps_each_precisions_best_of_interleaved_trials(monkey
     finally:
         precision._probe.cache_clear()  # the real probe again for later tests in this process
 
+
 @pytest.mark.parametrize("args, words", [
     (["nope"], "unknown benchmark 'nope'"),
     (["render", "suite=trifinger"], "unknown MuJoCo-rendered suite 'trifinger'"),

@@ -18,6 +18,8 @@ from typing import Any
 import torch
 
 PRECISIONS = ("fp32", "bf16")
+DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16}
+"""The torch dtype of each precision."""
 REQUESTABLE = (*PRECISIONS, "auto")
 # bf16 must beat fp32 by this factor to be chosen: near 1 the two are equally good, and a
 # margin keeps the choice from flipping between runs on the same machine.
@@ -30,7 +32,7 @@ _PROBE_SHAPE = (197, 384, 1536)
 # when the other core's work landed in the bf16 half. On a CPU the trials are timed in this thread's
 # CPU time (see _time_gemms).
 _PROBE_TRIALS = 8
-_TRIAL_SECONDS = 0.006  # per trial and precision, at least one call: ~0.1 s in all
+_TRIAL_SECONDS = 0.006  # per trial and precision, at least one call: ~0.15 s in all
 # Where one call takes long (emulated bf16 on an AVX2 CPU: ~0.2 s, and ~100x slower than fp32),
 # the rounds stop after this long, and after at least two of them.
 _PROBE_BUDGET_S = 0.5
@@ -68,17 +70,16 @@ def _time_gemms(device: torch.device) -> dict[str, float]:
     with 3 other busy processes the wall-clock rates swayed so far that the choice flipped. The
     ratio of the two precisions per core is what the choice needs. On CUDA, wall time.
     """
-    dtypes = {"fp32": torch.float32, "bf16": torch.bfloat16}
     on_cpu = device.type == "cpu"
     sync = (lambda: None) if on_cpu else torch.cuda.synchronize
     clock = time.thread_time if on_cpu else time.perf_counter
-    best = dict.fromkeys(dtypes, 0.0)
+    best = dict.fromkeys(DTYPES, 0.0)
     threads = torch.get_num_threads()
     if on_cpu:
         torch.set_num_threads(1)
     try:
         with torch.inference_mode():
-            operands = {name: _operands(dt, device) for name, dt in dtypes.items()}
+            operands = {name: _operands(dt, device) for name, dt in DTYPES.items()}
             for x, w in operands.values():
                 x @ w  # warm-up: kernel selection and allocation
             sync()
