@@ -194,7 +194,7 @@ def _protocol_overrides() -> list[str]:
 def cmd_demos(cfg: Any) -> None:
     """``evalkit demos``: record (or reuse) demonstrations and print the expert's success rate."""
     from evalkit.config import render_settings, resolve_protocol
-    from evalkit.demos import ensure_demos
+    from evalkit.demos import DemoNoise, ensure_demos
     from evalkit.envs import get_suite_class
     from evalkit.render import check_gl
 
@@ -210,7 +210,7 @@ def cmd_demos(cfg: Any) -> None:
         task_protocol = resolve_protocol(cfg.protocol, cfg.suite, explicit, task=task)
         n = int(cfg.n or task_protocol.demos)
         try:
-            demos = ensure_demos(suite, task, n, progress=_progress(cfg), noise=task_protocol.demo_noise,
+            demos = ensure_demos(suite, task, n, progress=_progress(cfg), noise=DemoNoise.from_protocol(task_protocol),
                                  num_workers=cfg.get("num_workers"))
             means = ", ".join(f"{m} {sum(e.metrics[m] for e in demos.episodes) / max(len(demos.episodes), 1):.4g}"
                               for m in suite.metrics)

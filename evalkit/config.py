@@ -201,6 +201,11 @@ class ProtocolConfig:
             states the noisy rollout visited (DART, Laskey et al. 2017). 0 (every shipped
             protocol): noise-free demos. Demos with noise are stored and named apart
             (``<expert>+noise<sigma>``).
+        demo_noise_corr: Lag-1 autocorrelation of that noise, in ``[0, 1)``: each action entry's
+            noise is a stationary AR(1) process (:class:`evalkit.demos.DemoNoise`), so it drifts
+            the arm off the expert's path for several steps at a time (correlation time about
+            ``1 / (1 - corr)`` steps). 0 (the default): independent draws per step. Named in the
+            demos' name (``<expert>+noise<sigma>corr<corr>``).
         demo_max_steps: Train on at most this many steps of each demo, from its start (the
             demos are recorded, kept and stored whole; the frames of the steps left out are
             neither rendered nor embedded). ``None`` (every shipped protocol): whole demos. For
@@ -221,6 +226,7 @@ class ProtocolConfig:
     precision: str = "fp32"
     interpolation: str | None = None
     demo_noise: float = 0.0
+    demo_noise_corr: float = 0.0
     demo_max_steps: int | None = None
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
@@ -229,7 +235,8 @@ class ProtocolConfig:
     def as_dict(self) -> dict[str, Any]:
         """The settings a run's numbers depend on, as plain data (records, cells, ids).
 
-        ``demo_noise``, ``demo_max_steps`` and ``eval.max_steps`` appear only when they are set:
+        ``demo_noise``, ``demo_noise_corr``, ``demo_max_steps`` and ``eval.max_steps`` appear only
+        when they are set:
         a protocol without them has the record cell, settings hash and benchmark id it had
         before the settings existed. ``seeds`` never does.
         """
@@ -237,6 +244,8 @@ class ProtocolConfig:
         out.pop("seeds")
         if not self.demo_noise:
             out.pop("demo_noise")
+        if not self.demo_noise_corr:
+            out.pop("demo_noise_corr")
         if self.demo_max_steps is None:
             out.pop("demo_max_steps")
         if self.eval.max_steps is None:
@@ -358,6 +367,9 @@ def validate(cfg: Any = None, protocol: ProtocolConfig | None = None) -> None:
                 if value is not _ABSENT:
                     rule.check(key, value)
         protocol.train.check()
+        if protocol.demo_noise_corr and not protocol.demo_noise:
+            raise EvalkitError("protocol.demo_noise_corr shapes the demos' execution noise: "
+                               "set protocol.demo_noise > 0 too, or drop it")
         if protocol.eval.seed_mode not in SEED_MODES:
             raise EvalkitError(f"protocol.eval.seed_mode must be one of {', '.join(SEED_MODES)}, "
                                f"got '{protocol.eval.seed_mode}'")

@@ -81,6 +81,7 @@ RULES: dict[str, Rule] = {
     "protocol.render_size": Rule("int", MIN_RENDER_SIZE, MAX_RENDER_SIZE),
     "protocol.crop_pct": Rule("float", 0, 1, low_open=True),
     "protocol.demo_noise": Rule("float", 0, 1),
+    "protocol.demo_noise_corr": Rule("float", 0, 0.99),
     "protocol.demo_max_steps": Rule("int", 1, nullable=True),
     "protocol.train.length": Rule("int", 1),
     "protocol.train.batch_size": Rule("int", 1),

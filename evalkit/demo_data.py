@@ -14,7 +14,7 @@ import numpy as np
 
 from evalkit.cache import EmbeddingCache
 from evalkit.demo_workers import DemoFrames
-from evalkit.demos import DemoSet, demo_workers, ensure_demos, frame_cache_path
+from evalkit.demos import DemoNoise, DemoSet, demo_workers, ensure_demos, frame_cache_path
 from evalkit.entries import require_finite
 from evalkit.errors import EvalkitError
 from evalkit.train import BCDataset
@@ -154,7 +154,7 @@ def training_data(spec: CellSpec, times: dict[str, float]) -> TrainingData:
         times["embed"] = time.perf_counter() - t0
     else:
         demos = ensure_demos(suite, task, spec.protocol.demos, progress=spec.progress,
-                             noise=spec.protocol.demo_noise,
+                             noise=DemoNoise.from_protocol(spec.protocol),
                              num_workers=spec.num_workers).first_steps(spec.protocol.demo_max_steps)
         times["demos"] = time.perf_counter() - t0
         if state_oracle:  # the simulator's observation at every stored state; nothing rendered

@@ -21,6 +21,7 @@ from collections import deque
 from typing import Any, Iterable, Iterator
 
 from evalkit.envs.base import Suite
+from evalkit.demos import DemoNoise
 from evalkit.errors import EvalkitError
 from evalkit.render import RenderSettings
 from evalkit.rollout_worker import die_with_parent, gl_threads_for, send_failure, stop_workers
@@ -31,7 +32,7 @@ POLL_S = 1.0
 """How often a waiting main process checks that its workers are alive (seconds)."""
 
 
-def _worker_main(conn: Any, suite_name: str, task: str, noise: float, render: RenderSettings | None) -> None:
+def _worker_main(conn: Any, suite_name: str, task: str, noise: "DemoNoise", render: RenderSettings | None) -> None:
     """A worker: answer ``("record", seed)`` and ``("render", (seed, states, camera))`` until ``close``."""
     die_with_parent()
     try:
@@ -71,11 +72,11 @@ class DemoWorkers:
     Args:
         suite, task: The task.
         num_workers: Processes (at least 1).
-        noise: Execution noise of recorded episodes (``protocol.demo_noise``).
+        noise: Execution noise of recorded episodes (a :class:`~evalkit.demos.DemoNoise`, or its ``sigma``).
         render: Render settings of re-rendered frames (``None``: the pool only records).
     """
 
-    def __init__(self, suite: Suite, task: str, num_workers: int, noise: float = 0.0,
+    def __init__(self, suite: Suite, task: str, num_workers: int, noise: "float | DemoNoise" = 0.0,
                  render: RenderSettings | None = None):
         import multiprocessing as mp
 
@@ -90,7 +91,7 @@ class DemoWorkers:
                     parent, child = ctx.Pipe()
                     proc = ctx.Process(target=_worker_main, name=f"evalkit-demos-{w}",
                                        daemon=not mp.current_process().daemon,
-                                       args=(child, suite.name, task, float(noise), render))
+                                       args=(child, suite.name, task, DemoNoise.of(noise), render))
                     proc.start()
                     child.close()
                     self._workers.append((proc, parent))

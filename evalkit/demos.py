@@ -135,11 +135,67 @@ NOISE_STREAM = 0x6E6F6973
 the noise of an episode depends only on its seed, and is independent of the env's own draws."""
 
 
-def demo_expert_name(expert_name: str, noise: float = 0.0) -> str:
-    """The name demos are stored and recorded under: the expert's, plus ``+noise<sigma>`` with noise."""
-    if noise < 0:
-        raise EvalkitError(f"demo noise must be >= 0, got {noise}")
-    return f"{expert_name}+noise{noise:g}" if noise else expert_name
+@dataclass(frozen=True)
+class DemoNoise:
+    """The execution noise of recorded demos (``protocol.demo_noise`` and ``protocol.demo_noise_corr``).
+
+    Every action entry gets its own stationary AR(1) process of standard deviation ``sigma``:
+    ``n_0 = sigma e_0`` and ``n_t = corr n_(t-1) + sqrt(1 - corr^2) sigma e_t``, with ``e`` standard
+    normal from ``default_rng([episode seed, NOISE_STREAM])``. ``corr = 0``: independent draws per
+    step (``n_t = sigma e_t``); ``corr`` near 1: slow drifts, which push the arm off the expert's
+    path for several steps at a time, as a policy's own errors do.
+    """
+
+    sigma: float = 0.0
+    corr: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.sigma < 0:
+            raise EvalkitError(f"demo noise must be >= 0, got {self.sigma}")
+        if not 0 <= self.corr < 1:
+            raise EvalkitError(f"demo noise correlation must be in [0, 1), got {self.corr}")
+
+    def __bool__(self) -> bool:
+        return self.sigma > 0
+
+    @classmethod
+    def of(cls, noise: "float | DemoNoise") -> "DemoNoise":
+        """``noise`` as a :class:`DemoNoise` (a number: independent noise of that ``sigma``)."""
+        return noise if isinstance(noise, DemoNoise) else cls(float(noise))
+
+    @classmethod
+    def from_protocol(cls, protocol: Any) -> "DemoNoise":
+        """The noise a protocol asks for (``demo_noise``, ``demo_noise_corr``)."""
+        return cls(float(protocol.demo_noise), float(getattr(protocol, "demo_noise_corr", 0.0) or 0.0))
+
+    @property
+    def suffix(self) -> str:
+        """What the demos' name gets: ``""``, ``+noise<sigma>``, or ``+noise<sigma>corr<corr>``."""
+        if not self:
+            return ""
+        return f"+noise{self.sigma:g}" + (f"corr{self.corr:g}" if self.corr else "")
+
+    def stream(self, seed: int) -> Callable[[tuple[int, ...]], np.ndarray]:
+        """A function returning the episode's noise of each step in turn (``float64``, of the shape it
+        is given: the action's)."""
+        rng = np.random.default_rng([int(seed), NOISE_STREAM])
+        sigma, corr = self.sigma, self.corr
+        state: list[np.ndarray] = []
+
+        def draw(shape: tuple[int, ...]) -> np.ndarray:
+            e = sigma * rng.standard_normal(shape)
+            if corr and state:
+                e = corr * state[0] + np.sqrt(1.0 - corr * corr) * e
+            state[:] = [e]
+            return e
+
+        return draw
+
+
+def demo_expert_name(expert_name: str, noise: "float | DemoNoise" = 0.0) -> str:
+    """The name demos are stored and recorded under: the expert's, plus the noise's
+    :attr:`DemoNoise.suffix` (``+noise<sigma>``, ``+noise<sigma>corr<corr>``)."""
+    return expert_name + DemoNoise.of(noise).suffix
 
 
 def demo_path(suite: Suite, task: str, expert_name: str) -> Path:
@@ -192,17 +248,19 @@ def load_demos(path: Path) -> DemoSet | None:
         return None
 
 
-def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int, noise: float = 0.0) -> Episode:
+def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int,
+                   noise: "float | DemoNoise" = 0.0) -> Episode:
     """Run the expert for one full episode from ``reset(seed)``.
 
-    With ``noise`` > 0 the env executes the expert's action plus ``N(0, noise^2)`` per entry
-    (clipped to the action space, drawn from ``default_rng([seed, NOISE_STREAM])``), while the
+    With ``noise`` (a :class:`DemoNoise`, or a number: its ``sigma``, independent per step) the env
+    executes the expert's action plus the episode's noise (clipped to the action space), while the
     episode stores the expert's own action: the label at each state the noisy rollout visited.
     """
     spec = suite.task_spec(task)
     env.reset(seed)
     expert.reset(env)
-    rng = np.random.default_rng([int(seed), NOISE_STREAM]) if noise else None
+    noise = DemoNoise.of(noise)
+    draw = noise.stream(seed) if noise else None
     low, high = np.asarray(spec.action_low, np.float32), np.asarray(spec.action_high, np.float32)
     states, actions, proprio, steps = [], [], [], []
     for _ in range(spec.horizon):
@@ -210,8 +268,8 @@ def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int, no
         proprio.append(env.proprio())
         a = np.asarray(expert.act(env), dtype=np.float32)
         actions.append(a)
-        if rng is not None:
-            executed = np.clip(a + noise * rng.standard_normal(a.shape), low, high).astype(np.float32)
+        if draw is not None:
+            executed = np.clip(a + draw(a.shape), low, high).astype(np.float32)
         else:
             executed = a
         steps.append(env.step(executed))
@@ -225,10 +283,10 @@ def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int, no
 
 
 def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | None = None,
-                 progress: bool = True, noise: float = 0.0, num_workers: int | None = 0) -> DemoSet:
+                 progress: bool = True, noise: "float | DemoNoise" = 0.0, num_workers: int | None = 0) -> DemoSet:
     """The first ``n`` demos of ``task``, recording (or extending) the stored file as needed.
 
-    ``noise``: the execution noise of :func:`record_episode` (``protocol.demo_noise``); demos
+    ``noise``: the execution noise of :func:`record_episode` (:meth:`DemoNoise.from_protocol`); demos
     with noise are stored under their own name (:func:`demo_expert_name`).
     ``num_workers``: processes that record episodes (:class:`evalkit.demo_workers.DemoWorkers`;
     ``None``: one per core; ``0`` or ``1``: in this process). The stored file is the same either
@@ -241,6 +299,7 @@ def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | Non
     if max_attempts_factor is None:
         max_attempts_factor = suite.demo_attempts_factor(task)
     expert = suite.make_expert(task)
+    noise = DemoNoise.of(noise)
     name = demo_expert_name(expert.name, noise)
     path = demo_path(suite, task, name)
     with file_lock(path):
@@ -279,7 +338,7 @@ def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | Non
 
 
 @contextlib.contextmanager
-def _recorder(suite: Suite, task: str, expert: Any, noise: float, num_workers: int | None,
+def _recorder(suite: Suite, task: str, expert: Any, noise: DemoNoise, num_workers: int | None,
               wanted: int) -> Iterator[Callable[[Iterator[int]], Iterator[Episode]]]:
     """A function from reset seeds to their expert episodes (in order), in this process or in a
     pool of workers (:func:`demo_workers`)."""

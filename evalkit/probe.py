@@ -192,7 +192,7 @@ def run_probe(spec: Any, settings: ProbeSettings) -> dict[str, Any]:
     """Probe one cell (a :class:`~evalkit.runner.CellSpec`): demos, embeddings, states, the fit; write
     and return its record (an existing record of the same cell is reused unless ``spec.force``)."""
     from evalkit.cache import EmbeddingCache
-    from evalkit.demos import ensure_demos
+    from evalkit.demos import DemoNoise, ensure_demos
     from evalkit.fileio import atomic_write_json
     from evalkit.demo_data import demo_embeddings, demo_state_observations
     from evalkit.entries import require_finite
@@ -209,7 +209,7 @@ def run_probe(spec: Any, settings: ProbeSettings) -> dict[str, Any]:
     times = {"demos": 0.0, "render": 0.0, "embed": 0.0, "states": 0.0, "fit": 0.0}
     t0 = time.perf_counter()
     demos = ensure_demos(spec.suite, spec.task, spec.protocol.demos, progress=spec.progress,
-                         noise=spec.protocol.demo_noise,
+                         noise=DemoNoise.from_protocol(spec.protocol),
                          num_workers=spec.num_workers).first_steps(spec.protocol.demo_max_steps)
     times["demos"] = time.perf_counter() - t0
     cache = EmbeddingCache(progress=spec.progress)

@@ -111,11 +111,11 @@ class CellSpec:
         trained on another expert's demos get another benchmark id and are never reused or
         averaged with these.
         """
-        from evalkit.demos import demo_expert_name
+        from evalkit.demos import DemoNoise, demo_expert_name
 
         if self.demos_path:
             return "external"
-        return demo_expert_name(self.suite.make_expert(self.task).name, self.protocol.demo_noise)
+        return demo_expert_name(self.suite.make_expert(self.task).name, DemoNoise.from_protocol(self.protocol))
 
     @property
     def bench_id(self) -> str:
@@ -200,7 +200,7 @@ def _most_workers(spec: CellSpec, run: TrainedRun) -> int:
 
 def check_cell(spec: CellSpec) -> None:
     """Settings that cannot go together, refused before any work."""
-    for key in ("demo_noise", "demo_max_steps"):
+    for key in ("demo_noise", "demo_noise_corr", "demo_max_steps"):
         if spec.demos_path and getattr(spec.protocol, key):
             raise EvalkitError(f"protocol.{key} applies to the demos evalkit's expert records; "
                                "drop it, or drop demos_path=")

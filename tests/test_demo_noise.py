@@ -78,3 +78,30 @@ class _Pixels:
     """What ``CellSpec.bench_id`` reads of a backbone."""
 
     inputs, precision, arch = "pixels", "fp32", "vit"
+
+
+def test_correlated_noise_is_a_stationary_ar1_process_named_in_the_demos_name():
+    from evalkit.config import validate
+    from evalkit.demos import DemoNoise
+    from evalkit.errors import EvalkitError
+
+    white, drift = DemoNoise(0.05), DemoNoise(0.05, 0.9)
+    assert demo_expert_name("x", white) == demo_expert_name("x", 0.05) == "x+noise0.05"
+    assert demo_expert_name("x", drift) == "x+noise0.05corr0.9" and demo_expert_name("x", DemoNoise()) == "x"
+    rng = np.random.default_rng([7, NOISE_STREAM])  # corr 0: the independent draws of before, bitwise
+    draw = white.stream(7)
+    assert all(np.array_equal(draw((9,)), 0.05 * rng.standard_normal(9)) for _ in range(5))
+    series = np.array([DemoNoise(1.0, 0.9).stream(s)((1,))[0] for s in range(4000)])  # n_0 of many seeds
+    assert abs(series.std() - 1.0) < 0.05  # a stationary start: n_0 already has the process's spread
+    draw = DemoNoise(1.0, 0.9).stream(0)
+    path = np.array([draw((1,))[0] for _ in range(20000)])
+    lag1 = np.corrcoef(path[:-1], path[1:])[0, 1]
+    assert abs(lag1 - 0.9) < 0.02 and abs(path.std() - 1.0) < 0.1
+    assert ProtocolConfig(demo_noise=0.05, demo_noise_corr=0.9).as_dict()["demo_noise_corr"] == 0.9
+    assert "demo_noise_corr" not in ProtocolConfig(demo_noise=0.05).as_dict()
+    with pytest.raises(ValueRangeError, match="protocol.demo_noise_corr"):
+        check_override("protocol.demo_noise_corr", "1")
+    with pytest.raises(EvalkitError, match="set protocol.demo_noise > 0"):
+        validate(protocol=ProtocolConfig(demo_noise_corr=0.9))
+    with pytest.raises(EvalkitError, match=r"in \[0, 1\)"):
+        DemoNoise(0.05, 1.0)

@@ -11,6 +11,7 @@ crop_pct: 0.875           # backbone resize = input_size / crop_pct (256 for 224
 precision: fp32
 interpolation: null       # the backbone's own resize interpolation
 demo_noise: 0.0           # execution noise of the expert while demos are recorded (DART); 0: noise-free
+demo_noise_corr: 0.0      # lag-1 autocorrelation of that noise (AR(1) per action entry); 0: independent
 demo_max_steps: null      # train on at most this many steps of each demo; null: whole demos
 # `seeds=protocol` sweeps these: the run seeds of RSP's CortexBench scripts (the ToBo paper's
 # protocol). Evaluation episodes are seed + j, so no two of these share an episode.

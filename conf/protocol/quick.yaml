@@ -10,6 +10,7 @@ crop_pct: 1.0             # no resize: the 224 render is the network input
 precision: auto           # bf16 where a start-up probe finds it faster here (AMX, AVX512-BF16, CUDA), else fp32
 interpolation: null
 demo_noise: 0.0           # execution noise of the expert while demos are recorded (DART); 0: noise-free
+demo_noise_corr: 0.0      # lag-1 autocorrelation of that noise (AR(1) per action entry); 0: independent
 demo_max_steps: null      # train on at most this many steps of each demo; null: whole demos
 seeds: [0, 1000, 2000]    # `seeds=protocol` sweeps these; spaced so that no two share an evaluation episode
 train:
