@@ -32,7 +32,7 @@ POLL_S = 1.0
 """How often a waiting main process checks that its workers are alive (seconds)."""
 
 
-def _worker_main(conn: Any, suite_name: str, task: str, noise: "DemoNoise", render: RenderSettings | None) -> None:
+def _worker_main(conn: Any, suite_name: str, task: str, noise: DemoNoise, render: RenderSettings | None) -> None:
     """A worker: answer ``("record", seed)`` and ``("render", (seed, states, camera))`` until ``close``."""
     die_with_parent()
     try:
@@ -76,7 +76,7 @@ class DemoWorkers:
         render: Render settings of re-rendered frames (``None``: the pool only records).
     """
 
-    def __init__(self, suite: Suite, task: str, num_workers: int, noise: "float | DemoNoise" = 0.0,
+    def __init__(self, suite: Suite, task: str, num_workers: int, noise: float | DemoNoise = 0.0,
                  render: RenderSettings | None = None):
         import multiprocessing as mp
 

@@ -159,14 +159,14 @@ class DemoNoise:
         return self.sigma > 0
 
     @classmethod
-    def of(cls, noise: "float | DemoNoise") -> "DemoNoise":
+    def of(cls, noise: float | DemoNoise) -> DemoNoise:
         """``noise`` as a :class:`DemoNoise` (a number: independent noise of that ``sigma``)."""
         return noise if isinstance(noise, DemoNoise) else cls(float(noise))
 
     @classmethod
-    def from_protocol(cls, protocol: Any) -> "DemoNoise":
+    def from_protocol(cls, protocol: Any) -> DemoNoise:
         """The noise a protocol asks for (``demo_noise``, ``demo_noise_corr``)."""
-        return cls(float(protocol.demo_noise), float(getattr(protocol, "demo_noise_corr", 0.0) or 0.0))
+        return cls(float(protocol.demo_noise), float(protocol.demo_noise_corr))
 
     @property
     def suffix(self) -> str:
@@ -180,19 +180,20 @@ class DemoNoise:
         is given: the action's)."""
         rng = np.random.default_rng([int(seed), NOISE_STREAM])
         sigma, corr = self.sigma, self.corr
-        state: list[np.ndarray] = []
+        prev: np.ndarray | None = None
 
         def draw(shape: tuple[int, ...]) -> np.ndarray:
+            nonlocal prev
             e = sigma * rng.standard_normal(shape)
-            if corr and state:
-                e = corr * state[0] + np.sqrt(1.0 - corr * corr) * e
-            state[:] = [e]
+            if corr and prev is not None:
+                e = corr * prev + np.sqrt(1.0 - corr * corr) * e
+            prev = e
             return e
 
         return draw
 
 
-def demo_expert_name(expert_name: str, noise: "float | DemoNoise" = 0.0) -> str:
+def demo_expert_name(expert_name: str, noise: float | DemoNoise = 0.0) -> str:
     """The name demos are stored and recorded under: the expert's, plus the noise's
     :attr:`DemoNoise.suffix` (``+noise<sigma>``, ``+noise<sigma>corr<corr>``)."""
     return expert_name + DemoNoise.of(noise).suffix
@@ -249,7 +250,7 @@ def load_demos(path: Path) -> DemoSet | None:
 
 
 def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int,
-                   noise: "float | DemoNoise" = 0.0) -> Episode:
+                   noise: float | DemoNoise = 0.0) -> Episode:
     """Run the expert for one full episode from ``reset(seed)``.
 
     With ``noise`` (a :class:`DemoNoise`, or a number: its ``sigma``, independent per step) the env
@@ -283,7 +284,7 @@ def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int,
 
 
 def ensure_demos(suite: Suite, task: str, n: int, max_attempts_factor: int | None = None,
-                 progress: bool = True, noise: "float | DemoNoise" = 0.0, num_workers: int | None = 0) -> DemoSet:
+                 progress: bool = True, noise: float | DemoNoise = 0.0, num_workers: int | None = 0) -> DemoSet:
     """The first ``n`` demos of ``task``, recording (or extending) the stored file as needed.
 
     ``noise``: the execution noise of :func:`record_episode` (:meth:`DemoNoise.from_protocol`); demos
