@@ -256,6 +256,8 @@ def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int,
     With ``noise`` (a :class:`DemoNoise`, or a number: its ``sigma``, independent per step) the env
     executes the expert's action plus the episode's noise (clipped to the action space), while the
     episode stores the expert's own action: the label at each state the noisy rollout visited.
+    An expert with a ``noise_scale`` attribute (read after each ``act``) scales that step's noise
+    by it: a scripted phase can take less of the noise than the others.
     """
     spec = suite.task_spec(task)
     env.reset(seed)
@@ -270,7 +272,8 @@ def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int,
         a = np.asarray(expert.act(env), dtype=np.float32)
         actions.append(a)
         if draw is not None:
-            executed = np.clip(a + draw(a.shape), low, high).astype(np.float32)
+            scale = float(getattr(expert, "noise_scale", 1.0))
+            executed = np.clip(a + scale * draw(a.shape), low, high).astype(np.float32)
         else:
             executed = a
         steps.append(env.step(executed))

@@ -19,8 +19,8 @@ def kitchen():
 
 
 def test_names_and_the_default_protocol_are_unchanged():
-    assert demo_expert_name("kitchen-dls-v5-plan2") == "kitchen-dls-v5-plan2"
-    assert demo_expert_name("kitchen-dls-v5-plan2", 0.05) == "kitchen-dls-v5-plan2+noise0.05"
+    assert demo_expert_name("kitchen-dls-v6-plan2") == "kitchen-dls-v6-plan2"
+    assert demo_expert_name("kitchen-dls-v6-plan2", 0.05) == "kitchen-dls-v6-plan2+noise0.05"
     assert "demo_noise" not in ProtocolConfig().as_dict()  # records and ids of noise-free protocols as before
     assert ProtocolConfig(demo_noise=0.05).as_dict()["demo_noise"] == 0.05
     with pytest.raises(ValueRangeError, match="protocol.demo_noise"):
@@ -42,10 +42,21 @@ def test_noisy_demos_store_the_experts_labels_on_the_noisy_path(kitchen, suite_e
     spec = kitchen.task_spec(TASK)
     rng = np.random.default_rng([seed, NOISE_STREAM])
     env.reset(seed)
+    expert.reset(env)
+    scales = []
     for t, a in enumerate(noisy.actions):  # stored action + the episode's noise reproduces every state
         assert np.array_equal(env.get_state(), noisy.states[t]), f"step {t}"
-        executed = np.clip(a + sigma * rng.standard_normal(a.shape), spec.action_low, spec.action_high)
+        assert np.array_equal(expert.act(env), a), f"step {t}"  # the expert's label at that state
+        scales.append(expert.noise_scale)  # the phase's share of the noise
+        executed = np.clip(a + scales[-1] * sigma * rng.standard_normal(a.shape), spec.action_low, spec.action_high)
         env.step(executed.astype(np.float32))
+    sweep = scales.index(0.2)  # light_on's sweep takes a fifth of the noise, its approach all of it
+    assert set(scales) == {1.0, 0.2} and sweep > 5 and all(x == 0.2 for x in scales[sweep:])
+    rng = np.random.default_rng([seed, NOISE_STREAM])
+    env.reset(seed)
+    for t, a in enumerate(noisy.actions[:sweep + 2]):  # the full noise in the sweep is another path
+        env.step(np.clip(a + sigma * rng.standard_normal(a.shape), spec.action_low, spec.action_high).astype(np.float32))
+        assert np.array_equal(env.get_state(), noisy.states[t + 1]) == (t < sweep), f"step {t}"
     env.reset(seed)
     for a in noisy.actions[:10]:  # the stored actions alone do not: they are the expert's labels
         env.step(a)

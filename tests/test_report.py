@@ -128,13 +128,13 @@ def test_state_oracle_is_never_in_a_table_of_vision_backbones(tmp_path):
 
 
 def test_a_task_whose_expert_is_below_the_bar_gets_a_footnote(tmp_path):
-    low = {"expert": "kitchen-dls-v5-plan2", "expert_success_rate": 0.7576, "expert_note": "out of reach"}
+    low = {"expert": "kitchen-dls-v6-plan2", "expert_success_rate": 0.7576, "expert_note": "out of reach"}
     for seed in range(4):
         for task in KITCHEN:
-            demos = low if task == "ldoor_open" else {"expert": "kitchen-dls-v5-plan2", "expert_success_rate": 1.0}
+            demos = low if task == "ldoor_open" else {"expert": "kitchen-dls-v6-plan2", "expert_success_rate": 1.0}
             put(tmp_path, "franka_kitchen", task, "tobo_vit_s16", seed, 0.5, 0.4, camera="left_cap2", demos=demos)
     tables, _ = build_report(ReportOptions(results_dir=tmp_path, out=None, tables=["tab:franka"]))
-    note = ("franka_kitchen/ldoor_open: its demos come from an expert (kitchen-dls-v5-plan2) that succeeded on 76% "
+    note = ("franka_kitchen/ldoor_open: its demos come from an expert (kitchen-dls-v6-plan2) that succeeded on 76% "
             "of its demo attempts (out of reach).")
     for t in [table(tables, "paper_franka")[0], *table(tables, "tasks", "highest")]:
         assert note in t.notes and sum("its demos come from an expert" in n for n in t.notes) == 1

@@ -19,8 +19,8 @@ opening along world x; every target is read off the current state):
 * ``knob1_on``: open, go (joint-space move) 8 cm in front of ``knob1_site`` with the wrist turned
   by :data:`KNOB_PRETURN`, move onto the knob, close on its bar, then turn the wrist about the
   knob axis (world +y) ahead of the knob's angle.
-* ``light_on``: closed gripper 6 cm to the right (+x) of ``light_site``, then sweep left
-  (-x) past the switch.
+* ``light_on``: closed gripper towards 7 cm to the right (+x) of ``light_site``; from within 3 cm
+  of that point, sweep left (-x) past the switch, with a fifth of any demo noise.
 * ``sdoor_open``: open, in front of ``slide_site``, onto the handle, close, then slide
   along +x past the goal.
 * ``micro_open`` and ``ldoor_open``, script ``hook`` (the default, :meth:`_hook_script`): both

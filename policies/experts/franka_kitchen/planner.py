@@ -72,9 +72,10 @@ class KitchenPlanningExpert:
         n_refine: Refinements to try at most; ``None``: :data:`N_REFINE` for the task.
     """
 
-    name: str = "kitchen-dls-v5-plan2"
+    name: str = "kitchen-dls-v6-plan2"
     """v5: the doors' hook scripts, tried before v4's grasp scripts (plan2 of v4: the knob variants'
-    approach tolerances take effect); plan2 of v5: the refinement of the closest variant."""
+    approach tolerances take effect); plan2 of v5: the refinement of the closest variant; v6:
+    light_on's sweep starts 3 cm before its corner and takes a fifth of the demo noise."""
 
     def __init__(self, task: str, n_variants: int | None = None, n_refine: int | None = None):
         from evalkit.envs.franka_kitchen import HORIZON, SOLVED_STEPS_TO_SUCCEED
@@ -157,3 +158,8 @@ class KitchenPlanningExpert:
     def act(self, env: "TaskEnv") -> np.ndarray:
         """The chosen parameters' action, ``float32 [9]``."""
         return self._expert.act(env)
+
+    @property
+    def noise_scale(self) -> float:
+        """The fraction of the demo noise that the last action gets (its phase's ``noise``)."""
+        return self._expert.noise_scale

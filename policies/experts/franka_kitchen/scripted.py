@@ -37,7 +37,8 @@ class KitchenScriptedExpert(KitchenScripts):
         max_speed: Cap of the commanded end-effector speed (m/s).
     """
 
-    name: str = "kitchen-dls-v5"
+    name: str = "kitchen-dls-v6"
+    """v6: light_on's sweep starts 3 cm before its corner and takes a fifth of the demo noise."""
 
     def __init__(self, task: str, script: str | None = None, damping: float = 0.05, kp: float | None = None,
                  kr: float = 8.0, max_speed: float = 1.5):
@@ -65,6 +66,9 @@ class KitchenScriptedExpert(KitchenScripts):
         self._scratch: Any = None
         self._q_goal: np.ndarray | None = None
         self._last_dist = np.inf
+        self.noise_scale = 1.0
+        """The fraction of the demo noise that the last action gets: its phase's ``noise``
+        (:func:`evalkit.demos.record_episode` reads it)."""
 
     def _script_builder(self, task: str, script: str) -> Callable[[], list[Phase]]:
         """The method that builds the phases of ``task``'s ``script``."""
@@ -232,6 +236,7 @@ class KitchenScriptedExpert(KitchenScripts):
         if not hasattr(env, "model") or not hasattr(env, "data"):
             raise EvalkitError("the kitchen expert needs an env that exposes model and data")
         phase = self._phases[self._phase]
+        self.noise_scale = float(phase.noise)
         if phase.latch:
             if self._t == 0 or self._latched is None:
                 self._latched = phase.target(env)

@@ -50,6 +50,9 @@ class Phase:
         tip: The target is for a point this far (m) beyond the ``end_effector`` site along the
             approach (the fingertips: ~0.05), not for the site itself.
         kp: Position gain (1/s) of this phase's line moves; ``None``: the expert's ``kp``.
+        noise: Fraction of the demos' execution noise (``protocol.demo_noise``) that the actions
+            of this phase get (the expert's :attr:`noise_scale`): below 1 for a contact move that
+            the full noise spoils; it does nothing without demo noise.
     """
 
     target: Callable[[Any], tuple[np.ndarray, np.ndarray]]
@@ -64,6 +67,7 @@ class Phase:
     until: Callable[[Any], bool] | None = None
     tip: float = 0.0
     kp: float | None = None
+    noise: float = 1.0
 
 
 class KitchenScripts:
@@ -106,10 +110,13 @@ class KitchenScripts:
                 Phase(turn, CLOSE, 50)]
 
     def _light_script(self) -> list[Phase]:
+        # The sweep starts 3 cm before the corner (v6; 1 cm before) and gets a fifth of the demo
+        # noise: the closed fingertips lie parallel to the lever, so a hand 1-2 cm off its axis
+        # slides over or under it, and policies cloned from noisy demos rode over it (README).
         site = "light_site"
         right = lambda env: (self._site(env, site) + [0.07, -0.01, 0.0], FORWARD)
         push = lambda env: (self._site(env, site) + [-0.10, -0.01, 0.0], FORWARD)
-        return [Phase(right, CLOSE, 30, 0.01), Phase(push, CLOSE, 50, latch=True)]
+        return [Phase(right, CLOSE, 30, 0.03), Phase(push, CLOSE, 50, latch=True, noise=0.2)]
 
     def _slide_script(self) -> list[Phase]:
         site = "slide_site"
