@@ -172,7 +172,13 @@ class TaskEnv(abc.ABC):
 
 
 class Expert(Protocol):
-    """A scripted or planner policy that makes demonstrations."""
+    """A scripted or planner policy that makes demonstrations.
+
+    An expert may also have a ``noise_scale`` attribute (a float, read after each :meth:`act`):
+    the fraction of the demos' execution noise (``protocol.demo_noise``) that the action just
+    returned gets, for example less in a contact move that the full noise spoils
+    (:func:`evalkit.demos.record_episode`). Without it every step gets all of the noise.
+    """
 
     name: str
 

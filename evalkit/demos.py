@@ -256,8 +256,8 @@ def record_episode(suite: Suite, env: Any, expert: Any, task: str, seed: int,
     With ``noise`` (a :class:`DemoNoise`, or a number: its ``sigma``, independent per step) the env
     executes the expert's action plus the episode's noise (clipped to the action space), while the
     episode stores the expert's own action: the label at each state the noisy rollout visited.
-    An expert with a ``noise_scale`` attribute (read after each ``act``) scales that step's noise
-    by it: a scripted phase can take less of the noise than the others.
+    An expert with a ``noise_scale`` attribute (read after each ``act``; see
+    :class:`~evalkit.envs.base.Expert`) scales that step's noise by it.
     """
     spec = suite.task_spec(task)
     env.reset(seed)
