@@ -96,6 +96,12 @@ GOAL_JOINTS: dict[str, str] = {
 }
 """The articulated goal joints: this model's name -> the original's (order as the original)."""
 
+OBSERVED_SITES = ("knob1_site", "knob2_site", "knob3_site", "knob4_site", "light_site", "slide_site",
+                  "hinge_site1", "hinge_site2", "microhandle_site", "kettle_site")
+"""The sites whose offset from the end effector the observation holds: the original's
+``INTERACTION_SITES`` without repeats (``kettle_site0`` is listed six times there, one dict key in its
+observation), by this model's names (``leftdoor_site``, ``rightdoor_site`` and ``kettle_site0`` there)."""
+
 KETTLE_POS_RANGE = 3.0
 """Range of the original kettle slide joints ``kettle0:T{x,y,z}`` (each 3.0 m)."""
 KETTLE_ROT_RANGE = 6.28
@@ -201,6 +207,11 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
         kettle = m.joint("kettle")
         self._kettle_qadr = int(m.jnt_qposadr[kettle.id])
         self._kettle_start = self._key_qpos[self._kettle_qadr:self._kettle_qadr + 7].copy()
+        q0 = self._kettle_start[3:] / np.linalg.norm(self._kettle_start[3:])
+        self._kettle_start_inv = np.array([q0[0], -q0[1], -q0[2], -q0[3]])
+        self._goal_obs = np.concatenate([self.goal, self._kettle_start[:3], np.zeros(3)])
+        self._ee_sid = m.site("end_effector").id
+        self._observed_sids = np.array([m.site(s).id for s in OBSERVED_SITES])
 
         self._seed: int | None = None
         self.desk_shift = np.zeros(3)
@@ -300,12 +311,33 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
         return self.data.qpos[:9].astype(np.float32)
 
     def observation(self) -> np.ndarray:
-        """``qpos ++ qvel`` of the whole model, noise-free, then the reset's desk shift (3).
+        """The kitchen ``-v3`` envs' own state observation, read in this episode's kitchen, ``[72]``.
 
-        The desk shift moves every kitchen object in the world but no joint, so without it a
-        state-based policy (``backbone=state``) could not tell where the handles and switches are.
+        The keys R3M's ``kitchen_<task>-v3`` envs register (RoboHive ``relay_kitchen/__init__.py``,
+        "the distance between end effector and all relevant objects"), in their order: ``hand_jnt``
+        (the 9 robot joints), ``objs_jnt`` (the 9 articulated joints of :data:`GOAL_JOINTS`, then the
+        kettle's position and its rotation from the start as a rotation vector, for the original's
+        3 slide and 3 hinge joints), ``goal`` (the same 15, at the task's goal), ``end_effector``
+        (its world position) and ``<site>_err`` (site minus end effector) for each of
+        :data:`OBSERVED_SITES`. No velocities, as the original. The original reads the sites in an
+        unshifted copy of the model (its ``sim_obsd``), so its observation does not show the desk
+        shift; here they are read in the shifted kitchen, so the errors carry it, and a state-based
+        policy (``backbone=state``) can tell where the handles and switches are.
         """
-        return np.concatenate([self.data.qpos, self.data.qvel, self.desk_shift]).astype(np.float64)
+        d = self.data
+        ee = d.site_xpos[self._ee_sid]
+        errors = d.site_xpos[self._observed_sids] - ee
+        return np.concatenate([d.qpos[:9], self._objs_jnt(), self._goal_obs, ee, errors.ravel()]).astype(np.float64)
+
+    def _objs_jnt(self) -> np.ndarray:
+        """The 15 ``objs_jnt`` of the original: the goal joints, the kettle's position and rotation."""
+        import mujoco
+
+        k = self.data.qpos[self._kettle_qadr:self._kettle_qadr + 7]
+        rel, rotvec = np.empty(4), np.empty(3)
+        mujoco.mju_mulQuat(rel, k[3:], self._kettle_start_inv)
+        mujoco.mju_quat2Vel(rotvec, rel, 1.0)
+        return np.concatenate([self.data.qpos[self._goal_qadr], k[:3], rotvec])
 
     def render(self, camera: str) -> np.ndarray:
         """The current frame from ``camera`` (MujocoTaskEnv's, with this env's desk in the shared model)."""

@@ -33,6 +33,9 @@ from evalkit.errors import EvalkitError, ValueRangeError
 log = logging.getLogger(__name__)
 
 PROBE_SCHEMA = 1
+PROBE_TARGET_VERSION = 2
+"""Part of a probe's benchmark id, bumped when a suite's observation (the target) changes (2: Franka
+Kitchen's is the original ``-v3`` envs' keys, state oracle v4), so records of other targets differ."""
 MIN_STD = 1e-6
 """Inputs and targets whose standard deviation over the training frames is at most this are left out:
 the solver noise of a resting object (velocities ~1e-9) would otherwise be standardised into signal."""
@@ -227,7 +230,7 @@ def run_probe(spec: Any, settings: ProbeSettings) -> dict[str, Any]:
     record = {
         "kind": "probe", "probe_schema": PROBE_SCHEMA,
         "cell": {k: cell[k] for k in ("suite", "task", "camera", "backbone", "protocol")},
-        "benchmark_id": spec.bench_id + "|probe=ridge-observation-v1",
+        "benchmark_id": spec.bench_id + f"|probe=ridge-observation-v{PROBE_TARGET_VERSION}",
         "r2": round(result.r2, 6), "r2_ci95": [round(result.low, 6), round(result.high, 6)],
         "lambda": result.lam, "validation_r2": {k: round(v, 6) for k, v in result.validation.items()},
         "episodes": {"train": result.train_episodes, "test": result.test_episodes}, "frames": result.frames,

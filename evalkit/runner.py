@@ -66,7 +66,7 @@ def benchmark_id(suite: Suite, camera: str, render: RenderSettings, protocol: Pr
         diffs.pop("precision", None)
         if diffs:
             proto += "(" + ",".join(f"{k}={v}" for k, v in sorted(diffs.items())) + ")"
-    rendered = inputs == "pixels"  # else what the policy reads instead, e.g. state-oracle-v3
+    rendered = inputs == "pixels"  # else what the policy reads instead, e.g. state-oracle-v4
     parts = [suite.benchmark_tag(), f"cam={camera if rendered else 'none'}",
              f"render={suite.render_tag(render) if rendered else 'none'}", f"protocol={proto}",
              f"settings={settings_hash(protocol, policy)}"]

@@ -275,7 +275,9 @@ def test_envs_sharing_the_model_keep_their_own_desk(make_env) -> None:
     for t in range(7):
         for env, seed in ((a, 3), (b, 4)):
             together[seed].append(episode(env, seed, t, actions))
-    assert not np.array_equal(together[3][0][1][-3:], together[4][0][1][-3:]), "the two desks coincide"
+    light = 42 + 3 * 4  # the light switch's offset from the end effector (observation layout)
+    switch = {seed: together[seed][0][1][39:42] + together[seed][0][1][light:light + 3] for seed in (3, 4)}
+    assert np.abs(switch[3] - switch[4]).min() > 1e-3, "the two desks coincide"
     for seed in (3, 4):
         alone = make_env("light_on")
         for t, (state, obs, frame) in enumerate(together[seed]):
@@ -283,6 +285,39 @@ def test_envs_sharing_the_model_keep_their_own_desk(make_env) -> None:
             np.testing.assert_array_equal(s, state, err_msg=f"seed {seed} step {t}")
             np.testing.assert_array_equal(o, obs, err_msg=f"seed {seed} step {t}")
             np.testing.assert_array_equal(f, frame, err_msg=f"seed {seed} step {t}")
+
+
+@needs_kitchen
+@pytest.mark.sim
+def test_observation_is_the_v3_envs_keys_read_in_the_shifted_kitchen(make_env) -> None:
+    """The state observation: ``hand_jnt``, ``objs_jnt``, ``goal``, ``end_effector`` and one offset per
+    observed site, as the original ``-v3`` envs' keys; the offsets carry this episode's desk shift."""
+    from evalkit.envs.franka_kitchen_env import GOAL_JOINTS, OBSERVED_SITES
+
+    env = make_env("sdoor_open", render=False)
+    unshifted = {}
+    for seed in (0, 1, 2):
+        env.reset(seed)
+        env.step(np.full(9, 0.05))  # off the reset: the robot moves, the sites stay with the desk
+        m, d, obs = env.model, env.data, env.observation()
+        assert obs.shape == (9 + 15 + 15 + 3 + 3 * len(OBSERVED_SITES),) and len(OBSERVED_SITES) == 10
+        np.testing.assert_array_equal(obs[:9], d.qpos[:9])
+        joints = [d.qpos[m.jnt_qposadr[m.joint(j).id]] for j in GOAL_JOINTS]
+        np.testing.assert_array_equal(obs[9:18], joints)
+        k = m.jnt_qposadr[m.joint("kettle").id]
+        np.testing.assert_array_equal(obs[18:21], d.qpos[k:k + 3])
+        assert np.abs(obs[21:24]).max() < 1e-3  # the kettle has not turned
+        np.testing.assert_array_equal(obs[24:33], env.goal)
+        assert obs[24 + 5] == 0.44  # slide_cabinet's goal
+        np.testing.assert_array_equal(obs[39:42], d.site("end_effector").xpos)
+        ee = obs[39:42]
+        for i, site in enumerate(OBSERVED_SITES):
+            np.testing.assert_allclose(obs[42 + 3 * i:45 + 3 * i], d.site(site).xpos - ee, atol=1e-12)
+        light = obs[42 + 12:45 + 12] + ee  # the switch's world position, the desk's shift taken out:
+        unshifted[seed] = light - env.desk_shift  # the same in every episode
+        assert np.abs(env.desk_shift).max() > 0.01
+    np.testing.assert_allclose(unshifted[1], unshifted[0], atol=1e-9)
+    np.testing.assert_allclose(unshifted[2], unshifted[0], atol=1e-9)
 
 
 @needs_kitchen

@@ -78,7 +78,7 @@ def test_probe_end_to_end_on_real_demos(tmp_path, monkeypatch, gl_backend, capsy
     assert random_net["r2_ci95"][1] < state["r2_ci95"][0]  # the intervals do not overlap
     for rec in (state, random_net):
         assert rec["kind"] == "probe" and rec["episodes"] == {"train": 6, "test": 2} and rec["frames"] == 8 * 5
-        assert rec["benchmark_id"].endswith("|probe=ridge-observation-v1")
+        assert rec["benchmark_id"].endswith("|probe=ridge-observation-v2")
         on_disk = json.loads(open(rec["_path"]).read())
         assert on_disk["r2"] == rec["r2"] and on_disk["backbone"]["name"] == rec["cell"]["backbone"]
     assert state["benchmark_id"] != random_net["benchmark_id"]

@@ -26,7 +26,7 @@ def put(results: Path, suite: str, task: str, backbone: str, seed: int, highest:
     cell = {"suite": suite, "task": task, "camera": camera, "backbone": backbone, "protocol": protocol, "seed": seed}
     bid = f"{suite}-{bench}|cam={camera}|render=256x256|protocol={protocol}"
     if inputs == "state":
-        bid = f"{suite}-{bench}|cam=none|render=none|protocol={protocol}|inputs=state-oracle-v3"
+        bid = f"{suite}-{bench}|cam=none|render=none|protocol={protocol}|inputs=state-oracle-v4"
     rec = {
         "cell": cell, "benchmark_id": bid,
         "primary_metric": "success", "highest": {"success": highest}, "final": {"success": final},

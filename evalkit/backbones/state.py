@@ -2,12 +2,12 @@
 
 No rendering and no network: at every step the policy sees the task's low-dimensional
 observation (:meth:`evalkit.envs.base.TaskEnv.observation`: MetaWorld's 39-D vector,
-Adroit's mj_envs observation, dm_control's observation dict flattened, the kitchen's qpos and
-qvel, TriFinger's fingertips, cube pose and goal) beside the proprioception. It checks behaviour
+Adroit's mj_envs observation, dm_control's observation dict flattened, the kitchen ``-v3`` envs'
+joints, goal and end-effector-to-site offsets, TriFinger's fingertips, cube pose and goal) beside the proprioception. It checks behaviour
 cloning and evaluation apart from vision: a task whose BC-from-state success is far below its
 expert's has a problem that no backbone can be blamed for.
 
-Records name it plainly (``backbone.inputs: state``; ``cam=none|render=none|inputs=state-oracle-v3``
+Records name it plainly (``backbone.inputs: state``; ``cam=none|render=none|inputs=state-oracle-v4``
 in the benchmark id), and ``evalkit report`` keeps it out of every table of vision backbones.
 """
 
@@ -22,10 +22,11 @@ from evalkit.backbones.base import Backbone, Preprocessing, WeightsInfo
 from evalkit.backbones.registry import register_backbone
 from evalkit.errors import EvalkitError
 
-STATE_ORACLE_VERSION = 3
+STATE_ORACLE_VERSION = 4
 """Bumped when a suite's observation changes (2: Franka Kitchen's includes the desk shift; 3: DMC's is
 read after a forward pass, so finger_spin's touch sensors are the current state's, as in the
-training observations); part of the oracle's architecture name, so of its benchmark ids and records."""
+training observations; 4: Franka Kitchen's is the original ``-v3`` envs' observation keys, without
+velocities, instead of ``qpos ++ qvel ++ desk shift``); part of the oracle's architecture name, so of its benchmark ids and records."""
 
 
 class StateOracle(Backbone):
