@@ -207,8 +207,9 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
         kettle = m.joint("kettle")
         self._kettle_qadr = int(m.jnt_qposadr[kettle.id])
         self._kettle_start = self._key_qpos[self._kettle_qadr:self._kettle_qadr + 7].copy()
-        q0 = self._kettle_start[3:] / np.linalg.norm(self._kettle_start[3:])
-        self._kettle_start_inv = np.array([q0[0], -q0[1], -q0[2], -q0[3]])
+        start_rot = self._kettle_start[3:] / np.linalg.norm(self._kettle_start[3:])
+        self._kettle_start_inv = np.empty(4)
+        self._mujoco.mju_negQuat(self._kettle_start_inv, start_rot)
         self._goal_obs = np.concatenate([self.goal, self._kettle_start[:3], np.zeros(3)])
         self._ee_sid = m.site("end_effector").id
         self._observed_sids = np.array([m.site(s).id for s in OBSERVED_SITES])
@@ -331,12 +332,11 @@ class FrankaKitchenTaskEnv(MujocoTaskEnv):
 
     def _objs_jnt(self) -> np.ndarray:
         """The 15 ``objs_jnt`` of the original: the goal joints, the kettle's position and rotation."""
-        import mujoco
-
+        mj = self._mujoco
         k = self.data.qpos[self._kettle_qadr:self._kettle_qadr + 7]
         rel, rotvec = np.empty(4), np.empty(3)
-        mujoco.mju_mulQuat(rel, k[3:], self._kettle_start_inv)
-        mujoco.mju_quat2Vel(rotvec, rel, 1.0)
+        mj.mju_mulQuat(rel, k[3:], self._kettle_start_inv)
+        mj.mju_quat2Vel(rotvec, rel, 1.0)
         return np.concatenate([self.data.qpos[self._goal_qadr], k[:3], rotvec])
 
     def render(self, camera: str) -> np.ndarray:
